@@ -1,0 +1,39 @@
+# Two entry points for a fresh machine (see README): `make figures` and `make test`.
+# Each builds .venv from environment-lock.txt when it is missing or older than the lock.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-from-lock
+PROFILE ?= smoke
+
+.PHONY: figures test test-slow lint lock bench clean-build
+
+$(STAMP): environment-lock.txt pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet -r environment-lock.txt
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	touch $@
+
+figures: $(STAMP)
+	$(BIN)/paper-repro figures --profile $(PROFILE)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow
+
+lint: $(STAMP)
+	$(BIN)/ruff check paper_repro tests benchmarks
+	$(BIN)/ruff format --check paper_repro tests benchmarks
+
+bench: $(STAMP)
+	$(BIN)/paper-repro bench
+
+# Regenerate the lock after editing pyproject.toml's dependencies.
+lock:
+	$(BIN)/pip-compile --extra dev --strip-extras --allow-unsafe --no-emit-index-url \
+	    --no-emit-find-links -o environment-lock.txt pyproject.toml
+
+clean-build:
+	rm -rf build/notebooks
