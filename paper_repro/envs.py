@@ -1,0 +1,126 @@
+"""Environments: construction with clear errors, and a batch of envs stepped together.
+
+The paper used MuJoCo ``-v3`` tasks (mujoco-py); they cannot be installed with current
+Gymnasium, so the defaults are the ``-v5`` tasks (see README, "Deviations").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+PAPER_ENVS = ("Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Swimmer-v5", "Hopper-v5")
+
+
+def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
+    """``gymnasium.make`` with errors that say what is wrong and what is allowed.
+
+    Accepts every id ``gymnasium.make`` accepts, including ``"module:EnvName-vN"``. Observation and
+    action spaces must both be ``Box`` (continuous control).
+    """
+    try:
+        env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+    except gym.error.Error as err:
+        known = ", ".join(PAPER_ENVS)
+        raise ValueError(
+            f"unknown or unavailable environment {env_id!r} ({err}). The paper's tasks are {known};"
+            " any registered Gymnasium id, or 'module:EnvName-vN', also works."
+        ) from err
+    except ModuleNotFoundError as err:
+        raise ValueError(f"environment {env_id!r}: cannot import its module ({err})") from err
+    for what, space in (("observation", env.observation_space), ("action", env.action_space)):
+        if not isinstance(space, gym.spaces.Box):
+            env.close()
+            raise ValueError(
+                f"environment {env_id!r} has a {type(space).__name__} {what} space; this package"
+                " needs Box observation and action spaces (continuous control)"
+            )
+    return env
+
+
+@dataclass
+class EnvSpec:
+    """What the networks need to know about an environment."""
+
+    obs_dim: int
+    act_dim: int
+    act_low: np.ndarray
+    act_high: np.ndarray
+    max_episode_steps: int | None
+
+
+def env_spec(env: gym.Env) -> EnvSpec:
+    obs_space, act_space = env.observation_space, env.action_space
+    return EnvSpec(
+        obs_dim=int(np.prod(obs_space.shape)),
+        act_dim=int(np.prod(act_space.shape)),
+        act_low=np.asarray(act_space.low, dtype=np.float64).reshape(-1),
+        act_high=np.asarray(act_space.high, dtype=np.float64).reshape(-1),
+        max_episode_steps=env.spec.max_episode_steps if env.spec is not None else None,
+    )
+
+
+class EnvBatch:
+    """E independent copies of one environment, stepped in lock-step.
+
+    Unlike Gymnasium's vector envs it does not auto-reset: the caller sees the final observation of
+    every episode (needed to bootstrap V on time-outs) and decides when to reset.
+    The random state of each copy can be saved and restored, so a resumed run is exact.
+    """
+
+    def __init__(self, env_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+        self.env_id = env_id
+        self.envs = [make_env(env_id, max_episode_steps=max_episode_steps) for _ in range(num_envs)]
+        self.spec = env_spec(self.envs[0])
+        self.num_envs = num_envs
+        self._seed = seed
+        self._seeded = False
+
+    def reset_all(self) -> np.ndarray:
+        """Reset every copy; the first call seeds copy i with ``seed * 1000 + i``. Shape (E, obs)."""
+        obs = []
+        for i, env in enumerate(self.envs):
+            seed = self._seed * 1000 + i if not self._seeded else None
+            o, _ = env.reset(seed=seed)
+            obs.append(o)
+        self._seeded = True
+        return np.stack(obs).astype(np.float64).reshape(self.num_envs, -1)
+
+    def reset_one(self, i: int) -> np.ndarray:
+        o, _ = self.envs[i].reset()
+        return np.asarray(o, dtype=np.float64).reshape(-1)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step every copy. Returns next_obs (E, obs), reward (E,), terminated (E,), truncated (E,)."""
+        next_obs = np.empty((self.num_envs, self.spec.obs_dim))
+        rew = np.empty(self.num_envs)
+        term = np.zeros(self.num_envs, dtype=bool)
+        trunc = np.zeros(self.num_envs, dtype=bool)
+        low, high = self.spec.act_low, self.spec.act_high
+        for i, env in enumerate(self.envs):
+            # The Gaussian policy is unbounded; the simulator gets the action clipped to its box.
+            a = np.clip(actions[i], low, high).astype(env.action_space.dtype)
+            o, r, te, tr, _ = env.step(a)
+            next_obs[i] = np.asarray(o).reshape(-1)
+            rew[i], term[i], trunc[i] = r, te, tr
+        return next_obs, rew, term, trunc
+
+    def rng_states(self) -> list[dict]:
+        """JSON-serialisable random states of all copies (for exact resume)."""
+        return [env.unwrapped.np_random.bit_generator.state for env in self.envs]
+
+    def set_rng_states(self, states: list[dict]) -> None:
+        if len(states) != self.num_envs:
+            raise ValueError(f"checkpoint has {len(states)} env states, this batch has {self.num_envs}")
+        for env, st in zip(self.envs, states, strict=True):
+            env.unwrapped.np_random.bit_generator.state = st
+        self._seeded = True
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

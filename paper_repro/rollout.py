@@ -1,0 +1,216 @@
+"""The shared rollout and advantage core, written once and used by every algorithm.
+
+One epoch = ``steps_per_env`` steps in each of E environment copies (E * steps_per_env steps in
+all, the configured steps per epoch). As in SpinningUp, every copy is reset at the start of the
+epoch, so each trajectory belongs to one policy; a trajectory still running when the epoch ends is
+*cut* and bootstrapped with V, like one truncated by the time limit.
+
+Trajectories and the CVaR statistics: D(xi) is the undiscounted return of a trajectory. Only
+*complete* trajectories (terminated, or truncated by the time limit ``max_ep_len``) have a return
+D(xi); cut trajectories are excluded from every CVaR statistic (their partial return would look
+like a catastrophe). With steps_per_env >= max_ep_len every copy completes at least one.
+
+Array shapes: (E, T) for per-step arrays, with E copies and T = steps_per_env; the flattened
+training batch keeps each copy's steps contiguous (index e * T + t), as a single env would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from paper_repro.envs import EnvBatch
+from paper_repro.nets import Critic, GaussianActor
+
+
+@dataclass
+class Trajectory:
+    """One path inside an epoch: steps ``start..end`` (inclusive) of copy ``env``."""
+
+    env: int
+    start: int
+    end: int
+    ret: float  # undiscounted return D(xi) of the steps inside this epoch
+    complete: bool  # terminated or truncated by the time limit (False: cut by the epoch end)
+    terminated: bool
+
+    @property
+    def length(self) -> int:
+        return self.end - self.start + 1
+
+
+@dataclass
+class Rollout:
+    """Everything one epoch of interaction produced. Per-step arrays have shape (E, T)."""
+
+    obs: np.ndarray  # (E, T, obs_dim)
+    act: np.ndarray  # (E, T, act_dim)
+    logp: np.ndarray  # (E, T) log pi_old(a|s)
+    rew: np.ndarray  # (E, T)
+    end: np.ndarray  # (E, T) bool: the path ends after this step (terminated, truncated or cut)
+    terminated: np.ndarray  # (E, T) bool: true terminal state, V(s') = 0
+    return_so_far: np.ndarray  # (E, T) undiscounted return of the path before this step's reward
+    traj_id: np.ndarray  # (E, T) int: index into ``trajectories``
+    trajectories: list[Trajectory]
+    boot_index: np.ndarray  # (K, 2) (e, t) of truncated or cut path ends, needing V(s_{t+1})
+    boot_obs: np.ndarray  # (K, obs_dim) their final observations
+    val: np.ndarray | None = None  # (E, T) V(s_t), filled by ``evaluate_values``
+    boot_val: np.ndarray | None = None  # (K,) V of final observations
+
+    @property
+    def num_envs(self) -> int:
+        return self.rew.shape[0]
+
+    @property
+    def steps(self) -> int:
+        return self.rew.size
+
+    def complete_returns(self) -> np.ndarray:
+        """D(xi) of every complete trajectory of the epoch, in the order they ended per copy."""
+        return np.array([tr.ret for tr in self.trajectories if tr.complete], dtype=np.float64)
+
+    def complete_lengths(self) -> np.ndarray:
+        return np.array([tr.length for tr in self.trajectories if tr.complete], dtype=np.int64)
+
+
+def collect_rollout(
+    actor: GaussianActor, envs: EnvBatch, steps_per_env: int, generator: torch.Generator
+) -> Rollout:
+    """Run the current policy for ``steps_per_env`` steps in every copy (resetting them first)."""
+    num_envs, obs_dim, act_dim = envs.num_envs, envs.spec.obs_dim, envs.spec.act_dim
+    shape = (num_envs, steps_per_env)
+    obs_buf = np.empty((*shape, obs_dim))
+    act_buf = np.empty((*shape, act_dim))
+    logp_buf, rew_buf, so_far_buf = np.empty(shape), np.empty(shape), np.empty(shape)
+    end_buf = np.zeros(shape, dtype=bool)
+    term_buf = np.zeros(shape, dtype=bool)
+    traj_buf = np.empty(shape, dtype=np.int64)
+    trajectories: list[Trajectory] = []
+    boot_index: list[tuple[int, int]] = []
+    boot_obs: list[np.ndarray] = []
+
+    obs = envs.reset_all()
+    ep_ret = np.zeros(num_envs)
+    ep_start = np.zeros(num_envs, dtype=np.int64)
+
+    for t in range(steps_per_env):
+        act, logp = actor.act(obs, generator)
+        next_obs, rew, term, trunc = envs.step(act)
+        obs_buf[:, t], act_buf[:, t], logp_buf[:, t], rew_buf[:, t] = obs, act, logp, rew
+        so_far_buf[:, t] = ep_ret
+        ep_ret += rew
+        last = t == steps_per_env - 1
+        for i in np.flatnonzero(term | trunc | last):
+            terminated = bool(term[i])
+            complete = terminated or bool(trunc[i])
+            end_buf[i, t], term_buf[i, t] = True, terminated
+            tid = len(trajectories)
+            trajectories.append(
+                Trajectory(int(i), int(ep_start[i]), t, float(ep_ret[i]), complete, terminated)
+            )
+            traj_buf[i, ep_start[i] : t + 1] = tid
+            if not terminated:
+                boot_index.append((int(i), t))
+                boot_obs.append(next_obs[i].copy())
+            if complete and not last:
+                next_obs[i] = envs.reset_one(i)
+            ep_ret[i], ep_start[i] = 0.0, t + 1
+        obs = next_obs
+
+    return Rollout(
+        obs=obs_buf,
+        act=act_buf,
+        logp=logp_buf,
+        rew=rew_buf,
+        end=end_buf,
+        terminated=term_buf,
+        return_so_far=so_far_buf,
+        traj_id=traj_buf,
+        trajectories=trajectories,
+        boot_index=np.array(boot_index, dtype=np.int64).reshape(-1, 2),
+        boot_obs=np.array(boot_obs).reshape(-1, obs_dim),
+    )
+
+
+def evaluate_values(rollout: Rollout, critic: Critic) -> None:
+    """Fill V(s_t) and V of bootstrap observations, in one batched forward pass each.
+
+    In the sequential algorithm the critic fitted at the end of epoch k is first used on epoch
+    k+1's samples and actions depend only on the policy, so evaluating after the rollout is exact.
+    """
+    e, t, d = rollout.obs.shape
+    rollout.val = critic.values(rollout.obs.reshape(e * t, d)).reshape(e, t)
+    rollout.boot_val = critic.values(rollout.boot_obs) if len(rollout.boot_obs) else np.zeros(0)
+
+
+def next_values(rollout: Rollout) -> np.ndarray:
+    """V(s_{t+1}) per step, with the bootstrap at path ends: 0 if terminated, V(final obs) else."""
+    assert rollout.val is not None and rollout.boot_val is not None, "call evaluate_values first"
+    nxt = np.zeros_like(rollout.val)
+    nxt[:, :-1] = rollout.val[:, 1:]
+    nxt[rollout.end] = 0.0
+    if len(rollout.boot_index):
+        nxt[rollout.boot_index[:, 0], rollout.boot_index[:, 1]] = rollout.boot_val
+    return nxt
+
+
+def gae_advantages(
+    rew: np.ndarray,
+    val: np.ndarray,
+    next_val: np.ndarray,
+    end: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE(lambda) advantages and discounted rewards-to-go (the value targets).
+
+    All arrays (E, T). ``next_val[e, t]`` is V(s_{t+1}) inside a path and the bootstrap value at a
+    path end (0 for a terminal state). Returns (adv, ret), both (E, T):
+
+        delta_t = r_t + gamma V(s_{t+1}) - V(s_t)
+        A_t     = delta_t + gamma lam A_{t+1}          (A_{t+1} := 0 after a path end)
+        R_t     = r_t + gamma R_{t+1}                  (R_{t+1} := bootstrap after a path end)
+    """
+    delta = rew + gamma * next_val - val
+    adv = np.empty_like(rew)
+    ret = np.empty_like(rew)
+    adv_next = np.zeros(rew.shape[0])
+    ret_next = np.zeros(rew.shape[0])
+    for t in range(rew.shape[1] - 1, -1, -1):
+        cont = ~end[:, t]
+        adv_next = delta[:, t] + gamma * lam * np.where(cont, adv_next, 0.0)
+        ret_next = rew[:, t] + gamma * np.where(cont, ret_next, next_val[:, t])
+        adv[:, t], ret[:, t] = adv_next, ret_next
+    return adv, ret
+
+
+@dataclass
+class TrainBatch:
+    """Flattened tensors for the updates (N = E * T samples)."""
+
+    obs: torch.Tensor  # (N, obs_dim) float32
+    act: torch.Tensor  # (N, act_dim)
+    logp_old: torch.Tensor  # (N,)
+    adv: torch.Tensor  # (N,) normalised to mean 0, std 1 (SpinningUp)
+    ret: torch.Tensor  # (N,) value targets
+    traj_id: torch.Tensor  # (N,) int64 index into the rollout's trajectories
+
+
+def normalise(x: np.ndarray) -> np.ndarray:
+    return (x - x.mean()) / (x.std() + 1e-8)
+
+
+def make_train_batch(rollout: Rollout, adv: np.ndarray, ret: np.ndarray) -> TrainBatch:
+    """Flatten (E, T) arrays copy-major and normalise the advantages."""
+    n = rollout.steps
+    f32 = torch.float32
+    return TrainBatch(
+        obs=torch.as_tensor(rollout.obs.reshape(n, -1), dtype=f32),
+        act=torch.as_tensor(rollout.act.reshape(n, -1), dtype=f32),
+        logp_old=torch.as_tensor(rollout.logp.reshape(n), dtype=f32),
+        adv=torch.as_tensor(normalise(adv.reshape(n)), dtype=f32),
+        ret=torch.as_tensor(ret.reshape(n), dtype=f32),
+        traj_id=torch.as_tensor(rollout.traj_id.reshape(n), dtype=torch.int64),
+    )
