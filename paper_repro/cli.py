@@ -43,12 +43,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train one (algorithm, env, seed)")
     t.add_argument("--algo", required=True, choices=list(CONFIGS))
-    t.add_argument("--env", default="Hopper-v5", help="Gymnasium id, e.g. Hopper-v5 or module:Env-v0")
+    t.add_argument(
+        "--env", default="Hopper-v5", help="Gymnasium id, e.g. Hopper-v5 or module:Env-v0"
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--total-steps", type=int, default=None, help="environment steps (default 3M)")
     t.add_argument("--out", required=True, help="run folder")
     t.add_argument("--resume", action="store_true", help="continue an unfinished run in --out")
-    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
+    t.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field"
+    )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
 

@@ -104,11 +104,21 @@ class PGCMDPConfig(VPGConfig, CVaRConfig):
 
 # The authors' per-environment settings for their CPPO code (FACTS.md section 1).
 CPPO_CODE_ENV_DEFAULTS: dict[str, dict[str, float]] = {
-    "Ant": dict(beta=2800, nu_start=10, gamma=0.99, nu_delay=0.2, delay=0.0024, cvar_clip_ratio=0.018),
-    "HalfCheetah": dict(beta=2500, nu_start=10, gamma=0.99, nu_delay=0.3, delay=0.0002, cvar_clip_ratio=0.01),
-    "Hopper": dict(beta=2500, nu_start=10, gamma=0.999, nu_delay=0.3, delay=0.002, cvar_clip_ratio=0.027),
-    "Swimmer": dict(beta=122, nu_start=-20, gamma=0.999, nu_delay=0.3, delay=0.002, cvar_clip_ratio=0.03),
-    "Walker2d": dict(beta=2500, nu_start=10, gamma=0.99, nu_delay=0.3, delay=0.0018, cvar_clip_ratio=0.01),
+    "Ant": dict(
+        beta=2800, nu_start=10, gamma=0.99, nu_delay=0.2, delay=0.0024, cvar_clip_ratio=0.018
+    ),
+    "HalfCheetah": dict(
+        beta=2500, nu_start=10, gamma=0.99, nu_delay=0.3, delay=0.0002, cvar_clip_ratio=0.01
+    ),
+    "Hopper": dict(
+        beta=2500, nu_start=10, gamma=0.999, nu_delay=0.3, delay=0.002, cvar_clip_ratio=0.027
+    ),
+    "Swimmer": dict(
+        beta=122, nu_start=-20, gamma=0.999, nu_delay=0.3, delay=0.002, cvar_clip_ratio=0.03
+    ),
+    "Walker2d": dict(
+        beta=2500, nu_start=10, gamma=0.99, nu_delay=0.3, delay=0.0018, cvar_clip_ratio=0.01
+    ),
 }
 
 
@@ -159,7 +169,15 @@ def _coerce(name: str, typ: Any, raw: Any) -> Any:
         return _coerce(name, args[0], raw)
     if origin is tuple:
         if isinstance(raw, str):
-            raw = [p for p in raw.replace("(", "").replace(")", "").replace("[", "").replace("]", "").split(",") if p.strip()]
+            raw = [
+                p
+                for p in raw.replace("(", "")
+                .replace(")", "")
+                .replace("[", "")
+                .replace("]", "")
+                .split(",")
+                if p.strip()
+            ]
         try:
             return tuple(int(v) for v in raw)
         except (TypeError, ValueError) as err:
@@ -202,7 +220,9 @@ def make_config(algo: str, overrides: dict[str, Any] | None = None) -> BaseConfi
         )
     values = {k: _coerce(k, fields[k].type, v) for k, v in overrides.items()}
     if algo == "cppo-code":
-        family_defaults = CPPO_CODE_ENV_DEFAULTS.get(env_family(values.get("env_id", cls.env_id)), {})
+        family_defaults = CPPO_CODE_ENV_DEFAULTS.get(
+            env_family(values.get("env_id", cls.env_id)), {}
+        )
         values = {**family_defaults, **values}
     cfg = cls(**values)
     validate(cfg)
@@ -211,8 +231,18 @@ def make_config(algo: str, overrides: dict[str, Any] | None = None) -> BaseConfi
 
 def validate(cfg: BaseConfig) -> None:
     """Raise ValueError naming the first field that is out of range."""
-    positive_ints = ["total_steps", "steps_per_epoch", "num_envs", "max_ep_len", "train_v_iters", "checkpoint_every", "torch_threads"]
-    for name in positive_ints + [n for n in ("train_pi_iters", "cg_iters", "backtrack_iters") if hasattr(cfg, n)]:
+    positive_ints = [
+        "total_steps",
+        "steps_per_epoch",
+        "num_envs",
+        "max_ep_len",
+        "train_v_iters",
+        "checkpoint_every",
+        "torch_threads",
+    ]
+    for name in positive_ints + [
+        n for n in ("train_pi_iters", "cg_iters", "backtrack_iters") if hasattr(cfg, n)
+    ]:
         if getattr(cfg, name) <= 0:
             raise ValueError(f"{name} must be a positive integer; got {getattr(cfg, name)}")
     if cfg.steps_per_epoch % cfg.num_envs:
@@ -227,7 +257,17 @@ def validate(cfg: BaseConfig) -> None:
         raise ValueError(f"hidden must be positive layer sizes; got {cfg.hidden}")
     if cfg.activation not in ("tanh", "relu"):
         raise ValueError(f"activation must be 'tanh' or 'relu'; got {cfg.activation!r}")
-    for name in ("vf_lr", "pi_lr", "clip_ratio", "target_kl", "delta", "backtrack_coeff", "eta_lr", "lambda_lr", "lam_lr"):
+    for name in (
+        "vf_lr",
+        "pi_lr",
+        "clip_ratio",
+        "target_kl",
+        "delta",
+        "backtrack_coeff",
+        "eta_lr",
+        "lambda_lr",
+        "lam_lr",
+    ):
         if hasattr(cfg, name) and getattr(cfg, name) <= 0:
             raise ValueError(f"{name} must be > 0; got {getattr(cfg, name)}")
     if hasattr(cfg, "alpha"):
@@ -243,7 +283,9 @@ def validate(cfg: BaseConfig) -> None:
         if cfg.lambda_init < 0:
             raise ValueError(f"lambda_init must be >= 0; got {cfg.lambda_init}")
         if cfg.penalty_normalization not in ("trajectory", "step"):
-            raise ValueError(f"penalty_normalization must be 'trajectory' or 'step'; got {cfg.penalty_normalization!r}")
+            raise ValueError(
+                f"penalty_normalization must be 'trajectory' or 'step'; got {cfg.penalty_normalization!r}"
+            )
 
 
 def config_to_dict(cfg: BaseConfig) -> dict[str, Any]:

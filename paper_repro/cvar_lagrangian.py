@@ -107,7 +107,9 @@ class CVaRLagrangian:
         self.state = CVaRState(**d)
 
 
-def step_weights_from(rollout_traj_id: np.ndarray, trajectories: list, weights: np.ndarray) -> np.ndarray:
+def step_weights_from(
+    rollout_traj_id: np.ndarray, trajectories: list, weights: np.ndarray
+) -> np.ndarray:
     """Spread per-trajectory weights over steps; cut trajectories get 0. Returns shape of traj_id."""
     per_traj = np.zeros(len(trajectories))
     complete = np.array([tr.complete for tr in trajectories], dtype=bool)

@@ -116,7 +116,9 @@ class EnvBatch:
 
     def set_rng_states(self, states: list[dict]) -> None:
         if len(states) != self.num_envs:
-            raise ValueError(f"checkpoint has {len(states)} env states, this batch has {self.num_envs}")
+            raise ValueError(
+                f"checkpoint has {len(states)} env states, this batch has {self.num_envs}"
+            )
         for env, st in zip(self.envs, states, strict=True):
             env.unwrapped.np_random.bit_generator.state = st
         self._seeded = True

@@ -30,14 +30,20 @@ class GaussianActor(nn.Module):
     """pi(a|s) = N(mu(s), diag(exp(log_std))^2); log_std a free parameter, initialised at -0.5."""
 
     def __init__(
-        self, obs_dim: int, act_dim: int, hidden: Sequence[int], activation: str, log_std_init: float
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        activation: str,
+        log_std_init: float,
     ):
         super().__init__()
         self.mu_net = mlp([obs_dim, *hidden, act_dim], activation)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
 
     def distribution(self, obs: torch.Tensor) -> Normal:
-        return Normal(self.mu_net(obs), torch.exp(self.log_std))
+        # No argument validation: it costs time on every call, and NaNs are caught by the trainer.
+        return Normal(self.mu_net(obs), torch.exp(self.log_std), validate_args=False)
 
     def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """log pi(a|s), summed over action dimensions. Shape (B,)."""
@@ -55,7 +61,7 @@ class GaussianActor(nn.Module):
             a = mu
         else:
             a = mu + std * torch.randn(mu.shape, generator=generator)
-        logp = Normal(mu, std).log_prob(a).sum(-1)
+        logp = Normal(mu, std, validate_args=False).log_prob(a).sum(-1)
         return a.numpy().astype(np.float64), logp.numpy().astype(np.float64)
 
 

@@ -50,7 +50,9 @@ def save_figure(
     out = Path(figures_dir)
     written = []
     for ext in ("png", "pdf"):
-        written.append(atomic_write(out / f"{name}.{ext}", lambda p, e=ext: fig.savefig(p, format=e)))
+        written.append(
+            atomic_write(out / f"{name}.{ext}", lambda p, e=ext: fig.savefig(p, format=e))
+        )
     if data is not None:
         written.append(save_table(data, figures_dir, name))
     return written

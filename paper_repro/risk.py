@@ -38,7 +38,9 @@ def check_alpha(alpha: float) -> float:
     try:
         a = float(alpha)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"alpha must be a number in the open interval (0, 1); got {alpha!r}") from err
+        raise ValueError(
+            f"alpha must be a number in the open interval (0, 1); got {alpha!r}"
+        ) from err
     if not (0.0 < a < 1.0) or math.isnan(a):
         raise ValueError(f"alpha must be in the open interval (0, 1); got {alpha!r}")
     return a

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
@@ -40,9 +41,27 @@ from paper_repro.risk import lower_tail_mean
 from paper_repro.rollout import collect_rollout
 
 PROGRESS_COLUMNS = [
-    "epoch", "total_steps", "ret_mean", "ret_std", "ret_min", "ret_max", "ret_cvar",
-    "len_mean", "n_episodes", "eta", "lam", "beta", "kl", "entropy", "loss_pi", "loss_pg",
-    "loss_v", "pi_iters", "time", "epoch_time", "sps",
+    "epoch",
+    "total_steps",
+    "ret_mean",
+    "ret_std",
+    "ret_min",
+    "ret_max",
+    "ret_cvar",
+    "len_mean",
+    "n_episodes",
+    "eta",
+    "lam",
+    "beta",
+    "kl",
+    "entropy",
+    "loss_pi",
+    "loss_pg",
+    "loss_v",
+    "pi_iters",
+    "time",
+    "epoch_time",
+    "sps",
 ]
 TIMING_COLUMNS = ("time", "epoch_time", "sps")
 CHECKPOINT = "checkpoint.safetensors"
@@ -77,9 +96,16 @@ def package_versions() -> dict[str, str]:
 def git_commit() -> dict[str, Any]:
     root = Path(__file__).resolve().parent.parent
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         if commit.returncode == 0:
             return {"commit": commit.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
@@ -88,7 +114,9 @@ def git_commit() -> dict[str, Any]:
 
 
 # -- state (de)serialisation ------------------------------------------------------------------
-def _optimizer_tensors(name: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+def _optimizer_tensors(
+    name: str, opt: torch.optim.Optimizer
+) -> tuple[dict[str, torch.Tensor], dict]:
     sd = opt.state_dict()
     tensors, scalars = {}, {"param_groups": sd["param_groups"], "state": {}}
     for idx, st in sd["state"].items():
@@ -108,14 +136,16 @@ def _load_optimizer(name: str, opt: torch.optim.Optimizer, tensors: dict, scalar
         prefix = f"opt.{name}.{idx}."
         for key, t in tensors.items():
             if key.startswith(prefix):
-                entry[key[len(prefix):]] = t
+                entry[key[len(prefix) :]] = t
         state[int(idx)] = entry
     opt.load_state_dict({"state": state, "param_groups": scalars["param_groups"]})
 
 
 def policy_tensors(algo: Algorithm) -> dict[str, torch.Tensor]:
     out = {f"pi.{k}": v.detach().clone().contiguous() for k, v in algo.actor.state_dict().items()}
-    out.update({f"v.{k}": v.detach().clone().contiguous() for k, v in algo.critic.state_dict().items()})
+    out.update(
+        {f"v.{k}": v.detach().clone().contiguous() for k, v in algo.critic.state_dict().items()}
+    )
     return out
 
 
@@ -187,13 +217,32 @@ def _epoch_row(epoch: int, total_steps: int, rollout, stats: dict, alpha: float)
         "ret_cvar": lower_tail_mean(rets, alpha) if have else None,
         "len_mean": float(lens.mean()) if have else None,
         "n_episodes": len(rets),
-        **{k: stats.get(k) for k in ("eta", "lam", "beta", "kl", "entropy", "loss_pi", "loss_pg", "loss_v", "pi_iters")},
+        **{
+            k: stats.get(k)
+            for k in (
+                "eta",
+                "lam",
+                "beta",
+                "kl",
+                "entropy",
+                "loss_pi",
+                "loss_pg",
+                "loss_v",
+                "pi_iters",
+            )
+        },
     }
 
 
 def _check_finite(stats: dict, algo: Algorithm, epoch: int) -> None:
-    bad = [k for k in ("loss_pi", "loss_v", "kl") if k in stats and stats[k] is not None and not math.isfinite(stats[k])]
-    params_ok = all(torch.isfinite(p).all() for m in (algo.actor, algo.critic) for p in m.parameters())
+    bad = [
+        k
+        for k in ("loss_pi", "loss_v", "kl")
+        if k in stats and stats[k] is not None and not math.isfinite(stats[k])
+    ]
+    params_ok = all(
+        torch.isfinite(p).all() for m in (algo.actor, algo.critic) for p in m.parameters()
+    )
     if bad or not params_ok:
         what = ", ".join(bad) if bad else "network parameters"
         raise TrainingDiverged(
@@ -210,14 +259,20 @@ def _prepare_out(out: Path, cfg: BaseConfig, resume: bool) -> str:
         if out.exists() and any(out.iterdir()) and not (out / CHECKPOINT).exists():
             stray = sorted(p.name for p in out.iterdir())[:5]
             if any(n in stray for n in ("progress.csv", "policy_final.safetensors")):
-                raise ValueError(f"--out {out} holds run files but no config.json; refusing to overwrite")
+                raise ValueError(
+                    f"--out {out} holds run files but no config.json; refusing to overwrite"
+                )
         return "fresh"
     try:
         old = read_json(cfg_path)
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"--out {out} has an unreadable config.json ({err})") from err
     new = config_to_dict(cfg)
-    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k) and k not in RESUMABLE_DIFFERENCES)
+    diff = sorted(
+        k
+        for k in set(old) | set(new)
+        if old.get(k) != new.get(k) and k not in RESUMABLE_DIFFERENCES
+    )
     if diff:
         details = "; ".join(f"{k}: {old.get(k)!r} there, {new.get(k)!r} now" for k in diff[:6])
         raise ValueError(
@@ -277,58 +332,111 @@ def train(
         rows = read_progress(out / "progress.csv")[:start_epoch]
     else:
         write_json_atomic(out / "config.json", config_to_dict(cfg))
-        write_json_atomic(out / "meta.json", {"versions": package_versions(), "git": git_commit(),
-                                              "platform": platform.platform(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        write_json_atomic(
+            out / "meta.json",
+            {
+                "versions": package_versions(),
+                "git": git_commit(),
+                "platform": platform.platform(),
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            },
+        )
 
     bar = None
     if progress_bar:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=cfg.epochs * cfg.steps_per_epoch, initial=start_epoch * cfg.steps_per_epoch,
-                   unit="step", unit_scale=True, desc=f"{cfg.algo} {cfg.env_id} s{cfg.seed}")
+        bar = tqdm(
+            total=cfg.epochs * cfg.steps_per_epoch,
+            initial=start_epoch * cfg.steps_per_epoch,
+            unit="step",
+            unit_scale=True,
+            desc=f"{cfg.algo} {cfg.env_id} s{cfg.seed}",
+        )
     t0 = time.perf_counter()
     try:
         for epoch in range(start_epoch, cfg.epochs):
             te = time.perf_counter()
             rollout = collect_rollout(algorithm.actor, envs, cfg.steps_per_env, generator)
+            if not (np.isfinite(rollout.rew).all() and np.isfinite(rollout.obs).all()):
+                raise TrainingDiverged(
+                    f"epoch {epoch}: the environment returned NaN/inf rewards or observations; "
+                    "training stopped. The last good checkpoint is kept in the run folder."
+                )
             before = {k: v.detach().clone() for k, v in policy_tensors(algorithm).items()}
             stats = algorithm.update(rollout)
             _check_finite(stats, algorithm, epoch)
             total = (epoch + 1) * cfg.steps_per_epoch
             row = _epoch_row(epoch, total, rollout, stats, alpha)
             now = time.perf_counter()
-            row.update(time=elapsed_before + now - t0, epoch_time=now - te, sps=cfg.steps_per_epoch / (now - te))
+            row.update(
+                time=elapsed_before + now - t0,
+                epoch_time=now - te,
+                sps=cfg.steps_per_epoch / (now - te),
+            )
             rows.append(row)
             if row["ret_mean"] is not None and row["ret_mean"] > best_ret:
                 best_ret = row["ret_mean"]
-                save_policy(out / "policy_best.safetensors", before, cfg, {"epoch": epoch, "ret_mean": best_ret})
+                save_policy(
+                    out / "policy_best.safetensors",
+                    before,
+                    cfg,
+                    {"epoch": epoch, "ret_mean": best_ret},
+                )
             write_progress(out / "progress.csv", rows)
             last = epoch == cfg.epochs - 1
             if (epoch + 1) % cfg.checkpoint_every == 0 or last:
                 _save_checkpoint(out, algorithm, generator, envs, epoch + 1, best_ret, row["time"])
             if bar is not None:
                 bar.update(cfg.steps_per_epoch)
-                bar.set_postfix(ret=f"{row['ret_mean']:.1f}" if row["ret_mean"] is not None else "-",
-                                sps=f"{row['sps']:.0f}")
-            if stop_after_epochs is not None and epoch + 1 - start_epoch >= stop_after_epochs and not last:
+                bar.set_postfix(
+                    ret=f"{row['ret_mean']:.1f}" if row["ret_mean"] is not None else "-",
+                    sps=f"{row['sps']:.0f}",
+                )
+            if (
+                stop_after_epochs is not None
+                and epoch + 1 - start_epoch >= stop_after_epochs
+                and not last
+            ):
                 return RunResult(out, cfg, rows)
     finally:
         if bar is not None:
             bar.close()
         envs.close()
 
-    save_policy(out / "policy_final.safetensors", policy_tensors(algorithm), cfg, {"epoch": cfg.epochs})
-    write_json_atomic(out / "done.json", {"epochs": cfg.epochs, "total_steps": cfg.epochs * cfg.steps_per_epoch,
-                                          "best_ret_mean": best_ret, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+    save_policy(
+        out / "policy_final.safetensors", policy_tensors(algorithm), cfg, {"epoch": cfg.epochs}
+    )
+    write_json_atomic(
+        out / "done.json",
+        {
+            "epochs": cfg.epochs,
+            "total_steps": cfg.epochs * cfg.steps_per_epoch,
+            "best_ret_mean": best_ret,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        },
+    )
     return RunResult(out, cfg, rows)
 
 
-def _save_checkpoint(out: Path, algo: Algorithm, gen: torch.Generator, envs: EnvBatch,
-                     epoch: int, best_ret: float, elapsed: float) -> None:
+def _save_checkpoint(
+    out: Path,
+    algo: Algorithm,
+    gen: torch.Generator,
+    envs: EnvBatch,
+    epoch: int,
+    best_ret: float,
+    elapsed: float,
+) -> None:
     tensors = policy_tensors(algo)
-    scalars: dict[str, Any] = {"epoch": epoch, "best_ret": best_ret, "elapsed": elapsed,
-                               "env_rng": envs.rng_states(), "extra": copy.deepcopy(algo.extra_state()),
-                               "optimizers": {}}
+    scalars: dict[str, Any] = {
+        "epoch": epoch,
+        "best_ret": best_ret,
+        "elapsed": elapsed,
+        "env_rng": envs.rng_states(),
+        "extra": copy.deepcopy(algo.extra_state()),
+        "optimizers": {},
+    }
     for name, opt in algo.optimizers.items():
         t, s = _optimizer_tensors(name, opt)
         tensors.update(t)
@@ -338,7 +446,9 @@ def _save_checkpoint(out: Path, algo: Algorithm, gen: torch.Generator, envs: Env
     atomic_write(out / CHECKPOINT, lambda p: save_file(tensors, str(p), metadata=meta))
 
 
-def _load_checkpoint(out: Path, algo: Algorithm, gen: torch.Generator, envs: EnvBatch) -> tuple[int, float, float]:
+def _load_checkpoint(
+    out: Path, algo: Algorithm, gen: torch.Generator, envs: EnvBatch
+) -> tuple[int, float, float]:
     from safetensors import safe_open
 
     with safe_open(str(out / CHECKPOINT), framework="pt") as f:
@@ -357,4 +467,3 @@ def _load_checkpoint(out: Path, algo: Algorithm, gen: torch.Generator, envs: Env
 def comparable_progress(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Progress rows without timing columns (what must match between identical runs)."""
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
-

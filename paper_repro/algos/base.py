@@ -29,7 +29,9 @@ class Algorithm:
 
     def __init__(self, cfg: BaseConfig, spec: EnvSpec):
         self.cfg = cfg
-        self.actor = GaussianActor(spec.obs_dim, spec.act_dim, cfg.hidden, cfg.activation, cfg.log_std_init)
+        self.actor = GaussianActor(
+            spec.obs_dim, spec.act_dim, cfg.hidden, cfg.activation, cfg.log_std_init
+        )
         self.critic = Critic(spec.obs_dim, cfg.hidden, cfg.activation)
         self.v_optim = torch.optim.Adam(self.critic.parameters(), lr=cfg.vf_lr)
         self.optimizers: dict[str, torch.optim.Optimizer] = {"v": self.v_optim}
@@ -38,7 +40,12 @@ class Algorithm:
     def advantages(self, rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
         """GAE advantages and value targets, (E, T) each. Overridden where the math differs."""
         return gae_advantages(
-            rollout.rew, rollout.val, next_values(rollout), rollout.end, self.cfg.gamma, self.cfg.lam
+            rollout.rew,
+            rollout.val,
+            next_values(rollout),
+            rollout.end,
+            self.cfg.gamma,
+            self.cfg.lam,
         )
 
     def prepare(self, rollout: Rollout) -> TrainBatch:

@@ -38,7 +38,9 @@ def whole_buffer_multiplicity(rollout: Rollout) -> np.ndarray:
     """How often the buggy code subtracts each step's penalty: #paths ending at or after its own."""
     n_paths = len(rollout.trajectories)
     # traj ids follow end order within a copy; rank them in copy-major order (one long buffer).
-    order = sorted(range(n_paths), key=lambda i: (rollout.trajectories[i].env, rollout.trajectories[i].end))
+    order = sorted(
+        range(n_paths), key=lambda i: (rollout.trajectories[i].env, rollout.trajectories[i].end)
+    )
     rank = np.empty(n_paths, dtype=np.int64)
     rank[order] = np.arange(n_paths)
     return (n_paths - rank)[rollout.traj_id]
@@ -67,8 +69,13 @@ class CPPOCode(PPO):
         nu_used, lam_used = self.nu, self.lam
         stats = super().update(rollout)
         self.nu = self.cfg.nu_delay * self._est_mean
-        return {**stats, "eta": nu_used, "lam": lam_used, "beta": self.cfg.beta,
-                "penalised_frac": self._penalised}
+        return {
+            **stats,
+            "eta": nu_used,
+            "lam": lam_used,
+            "beta": self.cfg.beta,
+            "penalised_frac": self._penalised,
+        }
 
     def extra_state(self) -> dict[str, Any]:
         return {"nu": self.nu, "lam": self.lam}

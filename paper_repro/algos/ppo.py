@@ -23,7 +23,9 @@ class PPO(Algorithm):
         """Hook for terms added to the clipped objective (CPPO's CVaR penalty)."""
         return 0.0
 
-    def policy_loss(self, batch: TrainBatch, rollout: Rollout) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def policy_loss(
+        self, batch: TrainBatch, rollout: Rollout
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         logp = self.actor.log_prob(batch.obs, batch.act)
         ratio = torch.exp(logp - batch.logp_old)
         eps = self.cfg.clip_ratio

@@ -55,7 +55,7 @@ class TRPO(Algorithm):
         params = list(self.actor.parameters())
         with torch.no_grad():
             d = self.actor.distribution(batch.obs)
-            old = torch.distributions.Normal(d.loc.clone(), d.scale.clone())
+            old = torch.distributions.Normal(d.loc.clone(), d.scale.clone(), validate_args=False)
         surr = self._surrogate(batch)
         g = parameters_to_vector(torch.autograd.grad(surr, params))
 
@@ -71,7 +71,9 @@ class TRPO(Algorithm):
         accepted_at = -1
         with torch.no_grad():
             for j in range(self.cfg.backtrack_iters):
-                vector_to_parameters(theta_old + (self.cfg.backtrack_coeff**j) * step_size * x, params)
+                vector_to_parameters(
+                    theta_old + (self.cfg.backtrack_coeff**j) * step_size * x, params
+                )
                 kl_new = self._mean_kl(batch, old).item()
                 if kl_new <= self.cfg.delta and self._surrogate(batch).item() >= surr.item():
                     accepted_at = j
@@ -79,5 +81,12 @@ class TRPO(Algorithm):
             else:
                 vector_to_parameters(theta_old, params)  # no acceptable step: keep the old policy
         kl, ent = self.kl_and_entropy(self.actor, batch)
-        return {"loss_pi": -surr.item(), "loss_pg": -surr.item(), "kl": kl, "entropy": ent,
-                "pi_iters": accepted_at + 1, "backtrack": accepted_at, **self.fit_value(batch)}
+        return {
+            "loss_pi": -surr.item(),
+            "loss_pg": -surr.item(),
+            "kl": kl,
+            "entropy": ent,
+            "pi_iters": accepted_at + 1,
+            "backtrack": accepted_at,
+            **self.fit_value(batch),
+        }

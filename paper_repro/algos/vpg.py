@@ -34,5 +34,11 @@ class VPG(Algorithm):
         loss.backward()
         self.pi_optim.step()
         kl, ent = self.kl_and_entropy(self.actor, batch)
-        return {"loss_pi": loss.item(), "loss_pg": loss_pg.item(), "kl": kl, "entropy": ent,
-                "pi_iters": 1, **self.fit_value(batch)}
+        return {
+            "loss_pi": loss.item(),
+            "loss_pg": loss_pg.item(),
+            "kl": kl,
+            "entropy": ent,
+            "pi_iters": 1,
+            **self.fit_value(batch),
+        }

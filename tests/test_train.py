@@ -1,0 +1,285 @@
+"""Training runs: learning, determinism, exact resume, run folders and the error cases."""
+
+import json
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+import toy_envs  # noqa: F401  (registers the toy tasks)
+from paper_repro.cli import main as cli_main
+from paper_repro.config import make_config
+from paper_repro.train import (
+    TrainingDiverged,
+    comparable_progress,
+    load_policy,
+    read_progress,
+    train,
+)
+
+ALGOS = ["vpg", "trpo", "ppo", "pg-cmdp", "cppo", "cppo-code"]
+POINT = "toy_envs:PointTarget-v0"
+SMALL = {"steps_per_epoch": 2000, "num_envs": 4, "max_ep_len": 30, "checkpoint_every": 100}
+
+
+def small(algo: str, **extra):
+    ov = dict(SMALL)
+    if algo in ("cppo", "pg-cmdp"):
+        ov["eta_lr"] = 0.05  # returns of PointTarget are O(10)
+    ov.update(extra)
+    return ov
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_each_algorithm_improves_on_point_target(tmp_path, algo):
+    res = train(
+        algo,
+        env_id=POINT,
+        seed=0,
+        total_steps=2000 * 12,
+        out=tmp_path,
+        overrides=small(algo),
+        progress_bar=False,
+    )
+    rets = np.array([r["ret_mean"] for r in res.progress])
+    first, last = rets[0], rets[-3:].mean()
+    # A random policy scores about -27 here; the optimum is about -0.5.
+    assert last > first + 0.4 * abs(first), f"{algo}: {first:.2f} -> {last:.2f}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["ppo", "cppo", "trpo"])
+def test_learning_on_mujoco_inverted_pendulum(tmp_path, algo):
+    res = train(
+        algo,
+        env_id="InvertedPendulum-v5",
+        seed=0,
+        total_steps=4000 * 15,
+        out=tmp_path,
+        progress_bar=False,
+    )
+    rets = np.array([r["ret_mean"] for r in res.progress])
+    assert rets[-3:].mean() > 5 * rets[0], rets
+
+
+def test_same_seed_same_progress_and_weights(tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        train(
+            "cppo",
+            env_id="Hopper-v5",
+            seed=3,
+            total_steps=800 * 3,
+            out=tmp_path / name,
+            overrides={"steps_per_epoch": 800, "num_envs": 2, "max_ep_len": 200, "hidden": "16"},
+            progress_bar=False,
+        )
+        runs.append(tmp_path / name)
+    a, b = (comparable_progress(read_progress(r / "progress.csv")) for r in runs)
+    assert a == b and len(a) == 3
+    wa, wb = (load_file(str(r / "policy_final.safetensors")) for r in runs)
+    assert all((wa[k] == wb[k]).all() for k in wa)
+    # A different seed gives a different run (the test can fail).
+    train(
+        "cppo",
+        env_id="Hopper-v5",
+        seed=4,
+        total_steps=800 * 3,
+        out=tmp_path / "c",
+        overrides={"steps_per_epoch": 800, "num_envs": 2, "max_ep_len": 200, "hidden": "16"},
+        progress_bar=False,
+    )
+    assert comparable_progress(read_progress(tmp_path / "c" / "progress.csv")) != a
+
+
+@pytest.mark.parametrize("algo", ["cppo", "trpo", "cppo-code"])
+def test_resume_after_kill_equals_uninterrupted(tmp_path, algo):
+    ov = {
+        "steps_per_epoch": 600,
+        "num_envs": 2,
+        "max_ep_len": 150,
+        "hidden": "16",
+        "checkpoint_every": 2,
+    }
+    steps = 600 * 6
+    train(
+        algo,
+        env_id="Hopper-v5",
+        seed=1,
+        total_steps=steps,
+        out=tmp_path / "full",
+        overrides=ov,
+        progress_bar=False,
+    )
+    # "Kill" after 3 epochs: the last checkpoint is at epoch 2, so epoch 3 is redone on resume.
+    train(
+        algo,
+        env_id="Hopper-v5",
+        seed=1,
+        total_steps=steps,
+        out=tmp_path / "cut",
+        overrides=ov,
+        progress_bar=False,
+        stop_after_epochs=3,
+    )
+    assert not (tmp_path / "cut" / "done.json").exists()
+    with pytest.raises(ValueError, match="--resume"):
+        train(
+            algo,
+            env_id="Hopper-v5",
+            seed=1,
+            total_steps=steps,
+            out=tmp_path / "cut",
+            overrides=ov,
+            progress_bar=False,
+        )
+    train(
+        algo,
+        env_id="Hopper-v5",
+        seed=1,
+        total_steps=steps,
+        out=tmp_path / "cut",
+        overrides=ov,
+        progress_bar=False,
+        resume=True,
+    )
+    full = comparable_progress(read_progress(tmp_path / "full" / "progress.csv"))
+    cut = comparable_progress(read_progress(tmp_path / "cut" / "progress.csv"))
+    assert cut == full
+    for name in ("policy_final.safetensors", "policy_best.safetensors"):
+        wa, wb = load_file(str(tmp_path / "full" / name)), load_file(str(tmp_path / "cut" / name))
+        assert all((wa[k] == wb[k]).all() for k in wa), name
+
+
+def test_complete_run_is_not_trained_again(tmp_path):
+    kw = dict(
+        env_id=POINT,
+        seed=0,
+        total_steps=2000,
+        out=tmp_path,
+        overrides=small("ppo"),
+        progress_bar=False,
+    )
+    first = train("ppo", **kw)
+    mtime = (tmp_path / "progress.csv").stat().st_mtime_ns
+    again = train("ppo", **kw)
+    assert not first.already_complete and again.already_complete
+    assert (tmp_path / "progress.csv").stat().st_mtime_ns == mtime
+
+
+def test_run_folder_contents(tmp_path):
+    train(
+        "cppo",
+        env_id=POINT,
+        seed=0,
+        total_steps=4000,
+        out=tmp_path,
+        overrides=small("cppo"),
+        progress_bar=False,
+    )
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["algo"] == "cppo" and cfg["alpha"] == 0.9 and cfg["hidden"] == [64, 32]
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    assert {"torch", "gymnasium", "mujoco"} <= set(meta["versions"]) and "commit" in meta["git"]
+    rows = read_progress(tmp_path / "progress.csv")
+    assert [r["epoch"] for r in rows] == [0, 1] and rows[-1]["total_steps"] == 4000
+    assert all(
+        r["eta"] is not None and r["lam"] is not None and r["beta"] is not None for r in rows
+    )
+    tensors, pcfg, info = load_policy(tmp_path / "policy_best.safetensors")
+    assert pcfg.algo == "cppo" and "epoch" in info and any(k.startswith("v.") for k in tensors)
+    assert not list(tmp_path.glob("*.pkl")) and not list(tmp_path.glob("*.pt"))
+
+
+def test_nan_stops_with_clear_message_and_keeps_last_checkpoint(tmp_path):
+    toy_envs.NaNReward.counter = 0
+    toy_envs.NaNReward.steps_before_nan = 2000 * 3 + 5
+    with pytest.raises(TrainingDiverged, match="NaN"):
+        train(
+            "ppo",
+            env_id="toy_envs:NaNReward-v0",
+            seed=0,
+            total_steps=2000 * 8,
+            out=tmp_path,
+            overrides=small("ppo", checkpoint_every=1),
+            progress_bar=False,
+        )
+    from safetensors import safe_open
+
+    with safe_open(str(tmp_path / "checkpoint.safetensors"), framework="pt") as f:
+        assert json.loads(f.metadata()["state"])["epoch"] == 3  # the three good epochs
+
+
+@pytest.mark.parametrize(
+    "algo, overrides, message",
+    [
+        ("sac", {}, "unknown algorithm 'sac'; allowed: vpg, trpo, ppo"),
+        ("cppo", {"alpha": 1.0}, "alpha must be in the open interval"),
+        ("cppo", {"alpha": 0.0}, "alpha must be in the open interval"),
+        ("ppo", {"total_steps": 0}, "total_steps must be a positive"),
+        ("ppo", {"steps_per_epoch": -5}, "steps_per_epoch must be a positive"),
+        ("ppo", {"no_such_key": 1}, "unknown config key.*no_such_key.*allowed"),
+        ("ppo", {"alpha": 0.5}, "unknown config key"),
+        ("ppo", {"steps_per_epoch": 1001, "num_envs": 4}, "divisible"),
+        ("cppo", {"beta_fraction": 0.05}, "beta_fraction"),
+        ("ppo", {"gamma": "abc"}, "gamma must be of type float"),
+    ],
+)
+def test_bad_config_is_rejected_with_allowed_values(algo, overrides, message):
+    with pytest.raises(ValueError, match=message):
+        make_config(algo, overrides)
+
+
+def test_bad_envs_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match="unknown or unavailable environment 'NoSuchEnv-v9'"):
+        train("ppo", env_id="NoSuchEnv-v9", total_steps=100, out=tmp_path / "a", progress_bar=False)
+    with pytest.raises(ValueError, match="Discrete action space.*Box"):
+        train("ppo", env_id="CartPole-v1", total_steps=100, out=tmp_path / "b", progress_bar=False)
+
+
+def test_out_with_another_runs_config_is_refused(tmp_path):
+    train(
+        "ppo",
+        env_id=POINT,
+        seed=0,
+        total_steps=2000,
+        out=tmp_path,
+        overrides=small("ppo"),
+        progress_bar=False,
+    )
+    with pytest.raises(ValueError, match="incompatible config.*seed"):
+        train(
+            "ppo",
+            env_id=POINT,
+            seed=1,
+            total_steps=2000,
+            out=tmp_path,
+            overrides=small("ppo"),
+            progress_bar=False,
+        )
+
+
+def test_cli_train_and_error_exit(tmp_path, capsys):
+    code = cli_main(
+        [
+            "train",
+            "--algo",
+            "ppo",
+            "--env",
+            POINT,
+            "--total-steps",
+            "2000",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+            "--set",
+            "steps_per_epoch=2000",
+            "--set",
+            "max_ep_len=30",
+        ]
+    )
+    assert code == 0 and (tmp_path / "done.json").exists()
+    code = cli_main(
+        ["train", "--algo", "ppo", "--env", POINT, "--out", str(tmp_path / "x"), "--set", "bogus=1"]
+    )
+    assert code == 2 and "unknown config key" in capsys.readouterr().err
