@@ -1,0 +1,45 @@
+"""Notebooks: stored without outputs, parameterised, and every one runs under papermill."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from paper_repro.notebooks import declared_parameters, notebook_paths, run_notebook
+
+NOTEBOOKS = notebook_paths()
+
+
+def test_there_are_notebooks():
+    assert {p.stem for p in NOTEBOOKS} >= {
+        "theory_transition_bound",
+        "theory_observation_bound",
+        "theory_cvar_return_vs_value",
+        "theory_constrained_lower_bound",
+        "theory_cvar_dual_cvxpy",
+    }
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_is_stored_without_outputs(path):
+    nb = json.loads(Path(path).read_text())
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "code":
+            assert not cell.get("outputs"), f"{path.name} has stored outputs"
+            assert cell.get("execution_count") is None, f"{path.name} has execution counts"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_declares_parameters(path):
+    assert {"figures_dir", "quick"} <= declared_parameters(path)
+
+
+@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.stem.startswith("theory")], ids=lambda p: p.stem)
+def test_theory_notebook_runs_and_writes_its_figure(path, tmp_path):
+    figures = tmp_path / "figures"
+    run_notebook(path, {"figures_dir": str(figures), "quick": True}, out_dir=tmp_path / "build")
+    name = path.stem
+    for ext in ("png", "pdf", "csv"):
+        assert (figures / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext} missing"
+    summary = json.loads((figures / f"{name}_summary.json").read_text())
+    assert summary, "empty summary"
