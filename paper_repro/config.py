@@ -37,6 +37,13 @@ class BaseConfig:
     log_std_init: float = -0.5  # state-independent log-std of the Gaussian policy
     torch_threads: int = 1  # intra-op threads; 1 keeps runs deterministic and cores free
     checkpoint_every: int = 10  # epochs between checkpoints (and at the end)
+    # "auto": the threaded MuJoCo backend (paper_repro.fastenv) for Hopper, Walker2d, HalfCheetah
+    # and Swimmer -v5, Gymnasium for everything else; or force "gymnasium" / "threaded".
+    env_backend: str = "auto"
+    physics_threads: int = 2  # threads of the threaded backend
+    # Fit the critic of epoch k while epoch k+1 is collected: the next actions depend only on the
+    # policy, so the arithmetic is unchanged (tests check identical runs either way).
+    pipeline_value_fit: bool = True
 
     @property
     def epochs(self) -> int:
@@ -255,6 +262,12 @@ def validate(cfg: BaseConfig) -> None:
         raise ValueError(f"lam must be in [0, 1]; got {cfg.lam}")
     if not cfg.hidden or any(h <= 0 for h in cfg.hidden):
         raise ValueError(f"hidden must be positive layer sizes; got {cfg.hidden}")
+    if cfg.env_backend not in ("auto", "gymnasium", "threaded"):
+        raise ValueError(
+            f"env_backend must be 'auto', 'gymnasium' or 'threaded'; got {cfg.env_backend!r}"
+        )
+    if cfg.physics_threads <= 0:
+        raise ValueError(f"physics_threads must be a positive integer; got {cfg.physics_threads}")
     if cfg.activation not in ("tanh", "relu"):
         raise ValueError(f"activation must be 'tanh' or 'relu'; got {cfg.activation!r}")
     for name in (

@@ -126,3 +126,23 @@ class EnvBatch:
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+def make_env_batch(
+    env_id: str,
+    num_envs: int,
+    seed: int,
+    max_episode_steps: int | None = None,
+    backend: str = "auto",
+    physics_threads: int = 2,
+):
+    """E copies of ``env_id``: the threaded MuJoCo backend where it exists (``auto``), else Gymnasium."""
+    from paper_repro import fastenv
+
+    if backend == "threaded" or (backend == "auto" and fastenv.supports(env_id)):
+        return fastenv.ThreadedMujocoBatch(
+            env_id, num_envs, seed, max_episode_steps, nthread=physics_threads
+        )
+    if backend not in ("auto", "gymnasium"):
+        raise ValueError(f"env backend must be 'auto', 'gymnasium' or 'threaded'; got {backend!r}")
+    return EnvBatch(env_id, num_envs, seed, max_episode_steps=max_episode_steps)

@@ -25,6 +25,7 @@ import math
 import platform
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from safetensors.torch import load_file, save_file
 
 from paper_repro.algos import ALGORITHMS, Algorithm
 from paper_repro.config import BaseConfig, config_from_dict, config_to_dict, make_config
-from paper_repro.envs import EnvBatch
+from paper_repro.envs import EnvBatch, make_env_batch
 from paper_repro.io import atomic_write, read_json, write_json_atomic
 from paper_repro.risk import lower_tail_mean
 from paper_repro.rollout import collect_rollout
@@ -319,7 +320,9 @@ def train(
         return RunResult(out, cfg, read_progress(out / "progress.csv"), already_complete=True)
 
     torch.set_num_threads(cfg.torch_threads)
-    envs = EnvBatch(cfg.env_id, cfg.num_envs, cfg.seed, max_episode_steps=cfg.max_ep_len)
+    envs = make_env_batch(
+        cfg.env_id, cfg.num_envs, cfg.seed, cfg.max_ep_len, cfg.env_backend, cfg.physics_threads
+    )
     algorithm = build_algorithm(cfg, envs.spec)
     generator = torch.Generator().manual_seed(cfg.seed)
     alpha = getattr(cfg, "alpha", 0.9)
@@ -353,18 +356,31 @@ def train(
             unit_scale=True,
             desc=f"{cfg.algo} {cfg.env_id} s{cfg.seed}",
         )
+    fit_pool = ThreadPoolExecutor(max_workers=1) if cfg.pipeline_value_fit else None
     t0 = time.perf_counter()
     try:
+        rollout = None
         for epoch in range(start_epoch, cfg.epochs):
             te = time.perf_counter()
-            rollout = collect_rollout(algorithm.actor, envs, cfg.steps_per_env, generator)
+            if rollout is None:
+                rollout = collect_rollout(algorithm.actor, envs, cfg.steps_per_env, generator)
             if not (np.isfinite(rollout.rew).all() and np.isfinite(rollout.obs).all()):
                 raise TrainingDiverged(
                     f"epoch {epoch}: the environment returned NaN/inf rewards or observations; "
                     "training stopped. The last good checkpoint is kept in the run folder."
                 )
             before = {k: v.detach().clone() for k, v in policy_tensors(algorithm).items()}
-            stats = algorithm.update(rollout)
+            stats, batch = algorithm.update_policy(rollout)
+            last = epoch == cfg.epochs - 1
+            # The random state at the end of epoch k, before epoch k+1's rollout may start.
+            rng_snapshot = (generator.get_state(), envs.rng_states())
+            next_rollout = None
+            if fit_pool is not None and not last:
+                pending_fit = fit_pool.submit(algorithm.fit_value, batch)
+                next_rollout = collect_rollout(algorithm.actor, envs, cfg.steps_per_env, generator)
+                stats.update(pending_fit.result())
+            else:
+                stats.update(algorithm.fit_value(batch))
             _check_finite(stats, algorithm, epoch)
             total = (epoch + 1) * cfg.steps_per_epoch
             row = _epoch_row(epoch, total, rollout, stats, alpha)
@@ -384,9 +400,8 @@ def train(
                     {"epoch": epoch, "ret_mean": best_ret},
                 )
             write_progress(out / "progress.csv", rows)
-            last = epoch == cfg.epochs - 1
             if (epoch + 1) % cfg.checkpoint_every == 0 or last:
-                _save_checkpoint(out, algorithm, generator, envs, epoch + 1, best_ret, row["time"])
+                _save_checkpoint(out, algorithm, rng_snapshot, epoch + 1, best_ret, row["time"])
             if bar is not None:
                 bar.update(cfg.steps_per_epoch)
                 bar.set_postfix(
@@ -399,9 +414,12 @@ def train(
                 and not last
             ):
                 return RunResult(out, cfg, rows)
+            rollout = next_rollout
     finally:
         if bar is not None:
             bar.close()
+        if fit_pool is not None:
+            fit_pool.shutdown(wait=True)
         envs.close()
 
     save_policy(
@@ -422,18 +440,20 @@ def train(
 def _save_checkpoint(
     out: Path,
     algo: Algorithm,
-    gen: torch.Generator,
-    envs: EnvBatch,
+    rng_snapshot: tuple[torch.Tensor, list[dict]],
     epoch: int,
     best_ret: float,
     elapsed: float,
 ) -> None:
+    """Everything needed to continue after ``epoch`` epochs: weights, optimiser moments, eta/
+    lambda/beta and the random states (of actions and env resets) as they were at that epoch end."""
+    generator_state, env_rng = rng_snapshot
     tensors = policy_tensors(algo)
     scalars: dict[str, Any] = {
         "epoch": epoch,
         "best_ret": best_ret,
         "elapsed": elapsed,
-        "env_rng": envs.rng_states(),
+        "env_rng": env_rng,
         "extra": copy.deepcopy(algo.extra_state()),
         "optimizers": {},
     }
@@ -441,7 +461,7 @@ def _save_checkpoint(
         t, s = _optimizer_tensors(name, opt)
         tensors.update(t)
         scalars["optimizers"][name] = s
-    tensors["rng.torch_generator"] = gen.get_state()
+    tensors["rng.torch_generator"] = generator_state
     meta = {"state": json.dumps(scalars)}
     atomic_write(out / CHECKPOINT, lambda p: save_file(tensors, str(p), metadata=meta))
 

@@ -74,8 +74,14 @@ class Algorithm:
         return kl, ent
 
     # -- the part that differs --------------------------------------------------------------------
-    def update(self, rollout: Rollout) -> dict[str, float]:
+    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
+        """Advantages and the policy step; returns (stats, the batch for the critic fit)."""
         raise NotImplementedError
+
+    def update(self, rollout: Rollout) -> dict[str, float]:
+        """One epoch's update: the policy step, then the critic fit (Appendix A order)."""
+        stats, batch = self.update_policy(rollout)
+        return {**stats, **self.fit_value(batch)}
 
     # -- checkpoint state (tensors go to safetensors, the rest to JSON) ----------------------------
     def extra_state(self) -> dict[str, Any]:

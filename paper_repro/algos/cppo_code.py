@@ -23,7 +23,7 @@ import numpy as np
 from paper_repro.algos.ppo import PPO
 from paper_repro.config import CPPOCodeConfig
 from paper_repro.envs import EnvSpec
-from paper_repro.rollout import Rollout
+from paper_repro.rollout import Rollout, TrainBatch
 
 
 def per_step_penalty(
@@ -64,18 +64,13 @@ class CPPOCode(PPO):
         self._penalised = float((u != 0).mean())
         return adv - u, ret
 
-    def update(self, rollout: Rollout) -> dict[str, float]:
+    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
         self.lam += self.cfg.lam_lr * (self.cfg.beta - self.nu)
         nu_used, lam_used = self.nu, self.lam
-        stats = super().update(rollout)
+        stats, batch = super().update_policy(rollout)
         self.nu = self.cfg.nu_delay * self._est_mean
-        return {
-            **stats,
-            "eta": nu_used,
-            "lam": lam_used,
-            "beta": self.cfg.beta,
-            "penalised_frac": self._penalised,
-        }
+        stats.update(eta=nu_used, lam=lam_used, beta=self.cfg.beta, penalised_frac=self._penalised)
+        return stats, batch
 
     def extra_state(self) -> dict[str, Any]:
         return {"nu": self.nu, "lam": self.lam}

@@ -34,7 +34,7 @@ class PPO(Algorithm):
         approx_kl = (batch.logp_old - logp).mean()
         return loss_clip + self.extra_policy_loss(logp, rollout), loss_clip, approx_kl
 
-    def update(self, rollout: Rollout) -> dict[str, float]:
+    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
         batch = self.prepare(rollout)
         losses, clip_losses = [], []
         iters = 0
@@ -49,11 +49,11 @@ class PPO(Algorithm):
             self.pi_optim.step()
             iters += 1
         kl, ent = self.kl_and_entropy(self.actor, batch)
-        return {
+        stats = {
             "loss_pi": float(np.mean(losses)),  # mean over the update's iterations
             "loss_pg": float(np.mean(clip_losses)),
             "kl": kl,
             "entropy": ent,
             "pi_iters": iters,
-            **self.fit_value(batch),
         }
+        return stats, batch

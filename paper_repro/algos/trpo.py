@@ -50,7 +50,7 @@ class TRPO(Algorithm):
     def _mean_kl(self, batch: TrainBatch, old) -> torch.Tensor:
         return kl_divergence(old, self.actor.distribution(batch.obs)).sum(-1).mean()
 
-    def update(self, rollout: Rollout) -> dict[str, float]:
+    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
         batch = self.prepare(rollout)
         params = list(self.actor.parameters())
         with torch.no_grad():
@@ -81,12 +81,12 @@ class TRPO(Algorithm):
             else:
                 vector_to_parameters(theta_old, params)  # no acceptable step: keep the old policy
         kl, ent = self.kl_and_entropy(self.actor, batch)
-        return {
+        stats = {
             "loss_pi": -surr.item(),
             "loss_pg": -surr.item(),
             "kl": kl,
             "entropy": ent,
             "pi_iters": accepted_at + 1,
             "backtrack": accepted_at,
-            **self.fit_value(batch),
         }
+        return stats, batch

@@ -27,18 +27,18 @@ class VPG(Algorithm):
     def extra_policy_loss(self, logp: torch.Tensor, rollout: Rollout) -> torch.Tensor | float:
         return 0.0
 
-    def update(self, rollout: Rollout) -> dict[str, float]:
+    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
         batch = self.prepare(rollout)
         self.pi_optim.zero_grad()
         loss, loss_pg = self.policy_loss(batch, rollout)
         loss.backward()
         self.pi_optim.step()
         kl, ent = self.kl_and_entropy(self.actor, batch)
-        return {
+        stats = {
             "loss_pi": loss.item(),
             "loss_pg": loss_pg.item(),
             "kl": kl,
             "entropy": ent,
             "pi_iters": 1,
-            **self.fit_value(batch),
         }
+        return stats, batch
