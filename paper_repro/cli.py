@@ -37,6 +37,76 @@ def _figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    from paper_repro.evaluate import evaluate_runs, load_agent
+    from paper_repro.perturb import authors_protocol
+
+    torch.set_num_threads(1)
+    levels, episodes = args.levels, args.episodes
+    if args.protocol == "authors":
+        env_ids = sorted({load_agent(r, args.policy)[2].env_id for r in args.run_dirs})
+        if levels is None and len(env_ids) > 1 and args.disturbance == "mass":
+            raise ValueError(
+                "--protocol authors with --disturbance mass needs run folders of one env "
+                f"(got {', '.join(env_ids)}); evaluate each env separately"
+            )
+        preset_levels, preset_episodes = authors_protocol(env_ids[0], args.disturbance)
+        levels = [float(x) for x in preset_levels] if levels is None else levels
+        episodes = preset_episodes if episodes is None else episodes
+    df = evaluate_runs(
+        args.run_dirs,
+        args.disturbance,
+        levels=levels,
+        episodes=10 if episodes is None else episodes,
+        deterministic=args.deterministic,
+        policy=args.policy,
+        alpha=args.alpha,
+        seed=args.seed,
+        out=args.out,
+        progress=not args.no_progress,
+    )
+    print(f"{args.out}: {len(df)} rows ({args.disturbance})")
+    return 0
+
+
+def _risk(args: argparse.Namespace) -> int:
+    import torch
+
+    from paper_repro.evaluate import policy_risk_stats
+
+    torch.set_num_threads(1)
+    df = policy_risk_stats(
+        args.run_dirs,
+        episodes=args.episodes,
+        policy=args.policy,
+        alpha=args.alpha,
+        seed=args.seed,
+        out=args.out,
+        deterministic=args.deterministic,
+        progress=not args.no_progress,
+    )
+    print(f"{args.out}: {len(df)} rows")
+    return 0
+
+
+def _add_eval_options(p: argparse.ArgumentParser, episodes_default: int | None) -> None:
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (paper-repro train)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=episodes_default,
+        help="episodes per row, played in parallel env copies (default 10)",
+    )
+    p.add_argument("--deterministic", action="store_true", help="act with the mean action")
+    p.add_argument("--policy", default="final", choices=["final", "best"])
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    p.add_argument("--alpha", type=float, default=0.9, help="CVaR level of ret_cvar")
+    p.add_argument("--out", required=True, help="CSV file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="paper-repro", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -55,6 +125,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
+
+    e = sub.add_parser(
+        "evaluate",
+        help="returns under a mass change, observation noise or an observation attack",
+        description="One CSV row per (run, level); resumable: rows already in --out are kept.",
+    )
+    _add_eval_options(e, None)
+    e.add_argument(
+        "--disturbance",
+        required=True,
+        help="none, mass, noise, fgsm, critic, mad or uniform",
+    )
+    e.add_argument(
+        "--levels",
+        type=float,
+        nargs="+",
+        default=None,
+        help="mass scales k (mass) or eps in raw observation units (others); default per env",
+    )
+    e.add_argument(
+        "--protocol",
+        choices=["authors"],
+        default=None,
+        help="the authors' preset: torso mass linspace(1, 7, 100) (paper units) or their eps "
+        "range, 5 episodes (explicit --levels/--episodes win)",
+    )
+    e.set_defaults(func=_evaluate)
+
+    r = sub.add_parser(
+        "risk", help="return, CVaR and value function range (critic and Monte Carlo) per run"
+    )
+    _add_eval_options(r, 10)
+    r.set_defaults(func=_risk)
 
     f = sub.add_parser("figures", help="run the notebooks with papermill, writing figures/")
     f.add_argument("--profile", default="smoke")

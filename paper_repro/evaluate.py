@@ -1,0 +1,594 @@
+"""Robustness evaluation of trained policies (paper, Sec. 5.3, 5.4 and Appendix C).
+
+:func:`evaluate_runs` plays E episodes per (run, disturbance, level) and writes one tidy CSV row
+per combination (:data:`COLUMNS`); :func:`policy_risk_stats` measures the return, its CVaR and the
+value function range (VFR, paper Definition 1) of each run's policy.
+
+Disturbances (``level`` is k for ``mass``, eps otherwise):
+
+=========  ====================================================================================
+none       the undisturbed task (single level 0)
+mass       every body mass and inertia times k (:func:`paper_repro.perturb.scale_body_mass`)
+noise      ``o + eps * N(0, I)`` (the paper's Fig. 3)
+fgsm       ``o - eps * g / ||g||_2``, ``g = grad_o ||mu(o)||`` (the paper's Appendix C)
+critic     L-inf PGD minimising the critic's V(o'), 10 steps of eps/10 (SA-PPO)
+mad        L-inf PGD maximising KL(pi(.|o) || pi(.|o')), random start, 10 steps (SA-PPO)
+uniform    a uniform point of the L-inf eps ball (SA-PPO's "random" baseline; not in the paper)
+=========  ====================================================================================
+
+Observation disturbances change only what the policy sees; the simulator keeps the true state.
+All eps are in raw observation units (see :mod:`paper_repro.attacks`).
+
+Batching and seeds. The E episodes of a row run in E env copies stepped together, with one
+batched actor forward (and one batched attack) per step over all E copies (finished copies are
+carried along, so every forward has the same shape and the float arithmetic does not depend on
+when other episodes end). Episode j uses three independent random streams spawned from
+``SeedSequence([eval_seed, j])``: the env's reset seed, the action noise and the observation
+noise / attack starts. They do **not** depend on the level or its index (common random numbers):
+every level of a sweep starts from the same initial states and draws the same noise, so
+differences between levels are not confounded with different draws, a row's result does not
+depend on which other levels were requested (safe to resume with a different grid), and k = 1 or
+eps = 0 reproduce the ``none`` returns bit for bit. Policies act stochastically (as the authors'
+scripts) unless ``deterministic=True`` (the mean action).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import torch
+
+from paper_repro.attacks import critic_attack, fgsm, mad_attack, uniform_noise
+from paper_repro.config import BaseConfig
+from paper_repro.envs import make_env
+from paper_repro.io import atomic_write
+from paper_repro.nets import Critic, GaussianActor
+from paper_repro.perturb import (
+    _mujoco_parts,
+    default_levels,
+    original_torso_mass,
+    scale_body_mass,
+)
+from paper_repro.risk import check_alpha, lower_tail_mean
+
+DISTURBANCES = ("none", "mass", "noise", "fgsm", "critic", "mad", "uniform")
+OBSERVATION_DISTURBANCES = ("noise", "fgsm", "critic", "mad", "uniform")
+POLICIES = ("final", "best")
+COLUMNS = [
+    "run_dir",
+    "algo",
+    "env_id",
+    "seed",
+    "policy",
+    "disturbance",
+    "level",
+    "torso_mass",
+    "episodes",
+    "deterministic",
+    "eval_seed",
+    "alpha",
+    "ret_mean",
+    "ret_std",
+    "ret_min",
+    "ret_max",
+    "ret_cvar",
+    "len_mean",
+]
+RISK_COLUMNS = [
+    "run_dir",
+    "algo",
+    "env_id",
+    "seed",
+    "policy",
+    "episodes",
+    "ret_mean",
+    "ret_cvar",
+    "vfr_critic",
+    "vfr_mc",
+]
+# Columns identifying a row for resume (a finished row with the same values is not redone).
+KEY_COLUMNS = (
+    "run_dir",
+    "policy",
+    "disturbance",
+    "level",
+    "episodes",
+    "deterministic",
+    "eval_seed",
+)
+ATTACK_STEPS = 10
+
+
+# -- loading ----------------------------------------------------------------------------------
+def load_agent(
+    run_dir: str | Path, policy: str = "final"
+) -> tuple[GaussianActor, Critic, BaseConfig]:
+    """Actor, critic and config of a run folder's ``policy_{final,best}.safetensors``.
+
+    The networks are in eval mode with parameters frozen (attacks differentiate w.r.t. inputs
+    only). Raises ValueError if ``run_dir`` is not a run folder or lacks that policy file.
+    """
+    from paper_repro.train import build_algorithm, load_actor_critic, load_policy
+
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {', '.join(POLICIES)}; got {policy!r}")
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise ValueError(f"{run_dir}: not a run folder (no such directory)")
+    if not (run / "config.json").is_file():
+        raise ValueError(
+            f"{run_dir}: not a run folder (no config.json; make one with `paper-repro train`)"
+        )
+    path = run / f"policy_{policy}.safetensors"
+    if not path.is_file():
+        hint = " (the run is unfinished: no done.json)" if not (run / "done.json").exists() else ""
+        raise ValueError(f"{run_dir}: no policy_{policy}.safetensors{hint}")
+    tensors, cfg, _ = load_policy(path)
+    env = make_env(cfg.env_id, max_episode_steps=cfg.max_ep_len)
+    try:
+        from paper_repro.envs import env_spec
+
+        spec = env_spec(env)
+    finally:
+        env.close()
+    with torch.random.fork_rng(devices=[]):  # build_algorithm seeds torch's global generator
+        algo = build_algorithm(cfg, spec)
+    load_actor_critic(tensors, algo)
+    actor, critic = algo.actor, algo.critic
+    for net in (actor, critic):
+        net.eval()
+        net.requires_grad_(False)
+    return actor, critic, cfg
+
+
+# -- episodes ---------------------------------------------------------------------------------
+@dataclass
+class EpisodeBatch:
+    """Results of E episodes. ``obs[j]`` (T_j, obs_dim) true states s_0..s_{T_j-1}; ``rew[j]`` (T_j,)."""
+
+    returns: np.ndarray  # (E,) undiscounted
+    lengths: np.ndarray  # (E,)
+    terminated: np.ndarray  # (E,) bool: ended in a terminal state (not by the time limit)
+    obs: list[np.ndarray] = field(default_factory=list)
+    rew: list[np.ndarray] = field(default_factory=list)
+
+
+def episode_streams(
+    eval_seed: int, episode: int
+) -> tuple[int, np.random.Generator, np.random.Generator]:
+    """(env reset seed, action-noise generator, observation-noise generator) of one episode."""
+    env_ss, act_ss, obs_ss = np.random.SeedSequence([int(eval_seed), int(episode)]).spawn(3)
+    return (
+        int(env_ss.generate_state(1)[0]),
+        np.random.default_rng(act_ss),
+        np.random.default_rng(obs_ss),
+    )
+
+
+def _uniform_start(rngs: list[np.random.Generator], dim: int) -> torch.Tensor:
+    return torch.as_tensor(np.stack([g.uniform(-1.0, 1.0, dim) for g in rngs]))
+
+
+def observation_perturbation(
+    disturbance: str,
+    eps: float,
+    actor: GaussianActor,
+    critic: Critic,
+) -> Callable[[np.ndarray, list[np.random.Generator]], np.ndarray]:
+    """``f(obs (B, obs_dim) float64, per-row generators) -> perturbed obs`` for a disturbance."""
+    if disturbance in ("none", "mass"):
+        return lambda obs, rngs: obs
+    if disturbance == "noise":
+        from paper_repro.perturb import gaussian_noise
+
+        return lambda obs, rngs: gaussian_noise(obs, eps, rngs)
+
+    def attack(obs: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
+        o = torch.as_tensor(obs, dtype=torch.float64)
+        if disturbance == "fgsm":
+            out = fgsm(actor, o, eps)
+        elif disturbance == "critic":
+            out = critic_attack(critic, o, eps, steps=ATTACK_STEPS)
+        elif disturbance == "mad":
+            out = mad_attack(
+                actor, o, eps, steps=ATTACK_STEPS, start=_uniform_start(rngs, o.shape[1])
+            )
+        elif disturbance == "uniform":
+            out = uniform_noise(o, eps, _uniform_start(rngs, o.shape[1]))
+        else:  # pragma: no cover - validated by the callers
+            raise ValueError(f"unknown disturbance {disturbance!r}")
+        return out.numpy()
+
+    return attack
+
+
+def run_episodes(
+    actor: GaussianActor,
+    critic: Critic,
+    envs: Sequence[gym.Env],
+    disturbance: str = "none",
+    level: float = 0.0,
+    eval_seed: int = 0,
+    deterministic: bool = False,
+    record: bool = False,
+) -> EpisodeBatch:
+    """Play one episode in each of the E = len(envs) copies, batched (see the module notes).
+
+    ``mass`` scales the copies' bodies to ``level`` first (idempotent); every other disturbance
+    leaves the masses as they are. ``record`` keeps the true states and rewards of every step.
+    """
+    if disturbance == "mass":
+        for env in envs:
+            scale_body_mass(env, level)
+    E = len(envs)
+    streams = [episode_streams(eval_seed, j) for j in range(E)]
+    act_rngs = [s[1] for s in streams]
+    obs_rngs = [s[2] for s in streams]
+    perturb = observation_perturbation(disturbance, level, actor, critic)
+    obs = np.stack(
+        [
+            np.asarray(env.reset(seed=s[0])[0], dtype=np.float64).reshape(-1)
+            for env, s in zip(envs, streams, strict=True)
+        ]
+    )
+    std = torch.exp(actor.log_std).detach().numpy().astype(np.float64)
+    space = envs[0].action_space
+    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    active = np.ones(E, dtype=bool)
+    returns, lengths = np.zeros(E), np.zeros(E, dtype=np.int64)
+    terminated = np.zeros(E, dtype=bool)
+    obs_log: list[list[np.ndarray]] = [[] for _ in range(E)]
+    rew_log: list[list[float]] = [[] for _ in range(E)]
+    while active.any():
+        seen = perturb(obs, obs_rngs)
+        with torch.no_grad():
+            mu = actor.mu_net(torch.as_tensor(seen, dtype=torch.float32)).numpy().astype(np.float64)
+        if deterministic:
+            act = mu
+        else:
+            act = mu + std * np.stack([g.standard_normal(mu.shape[1]) for g in act_rngs])
+        for i in np.flatnonzero(active):
+            env = envs[i]
+            a = np.clip(act[i], low, high).astype(env.action_space.dtype)
+            o, r, te, tr, _ = env.step(a)
+            if record:
+                obs_log[i].append(obs[i].copy())
+                rew_log[i].append(float(r))
+            returns[i] += float(r)
+            lengths[i] += 1
+            obs[i] = np.asarray(o, dtype=np.float64).reshape(-1)
+            if te or tr:
+                active[i] = False
+                terminated[i] = bool(te)
+    batch = EpisodeBatch(returns, lengths, terminated)
+    if record:
+        batch.obs = [np.array(o).reshape(len(o), -1) for o in obs_log]
+        batch.rew = [np.array(r) for r in rew_log]
+    return batch
+
+
+# -- validation -------------------------------------------------------------------------------
+def _check_levels(disturbance: str, levels: Sequence[float]) -> list[float]:
+    out = []
+    for v in levels:
+        try:
+            x = float(v)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"level {v!r} is not a number") from err
+        if not math.isfinite(x):
+            raise ValueError(f"level {v!r} must be finite")
+        if disturbance == "mass" and x <= 0:
+            raise ValueError(f"mass scale k must be > 0; got {x}")
+        if disturbance in OBSERVATION_DISTURBANCES and x < 0:
+            raise ValueError(f"{disturbance} budget eps must be >= 0; got {x}")
+        out.append(x)
+    if not out:
+        raise ValueError("levels is empty")
+    return out
+
+
+def _check_common(disturbance: str, episodes: int, policy: str, alpha: float, seed: int) -> None:
+    if disturbance not in DISTURBANCES:
+        raise ValueError(f"unknown disturbance {disturbance!r}; allowed: {', '.join(DISTURBANCES)}")
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer; got {episodes!r}")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {', '.join(POLICIES)}; got {policy!r}")
+    check_alpha(alpha)
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
+
+
+def _make_envs(cfg: BaseConfig, n: int) -> list[gym.Env]:
+    return [make_env(cfg.env_id, max_episode_steps=cfg.max_ep_len) for _ in range(n)]
+
+
+def _level_key(x: float) -> float:
+    return round(float(x), 12)
+
+
+def _row_key(row: dict) -> tuple:
+    return (
+        os.path.abspath(str(row["run_dir"])),
+        str(row["policy"]),
+        str(row["disturbance"]),
+        _level_key(row["level"]),
+        int(row["episodes"]),
+        str(row["deterministic"]).lower() in ("true", "1"),
+        int(row["eval_seed"]),
+    )
+
+
+def _read_existing(out: Path) -> list[dict]:
+    if not out.exists():
+        return []
+    try:
+        df = pd.read_csv(out)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
+        raise ValueError(f"--out {out} exists but is not a readable CSV ({err})") from err
+    if list(df.columns) != COLUMNS:
+        raise ValueError(
+            f"--out {out} exists with other columns ({', '.join(map(str, df.columns))}); "
+            "it is not an evaluation CSV of this package: use a new --out"
+        )
+    return df.to_dict("records")
+
+
+def _write(out: Path, rows: list[dict], columns: list[str]) -> None:
+    df = pd.DataFrame(rows, columns=columns)
+    atomic_write(out, lambda p: df.to_csv(p, index=False))
+
+
+def _summary(returns: np.ndarray, lengths: np.ndarray, alpha: float) -> dict:
+    return {
+        "ret_mean": float(returns.mean()),
+        "ret_std": float(returns.std()),
+        "ret_min": float(returns.min()),
+        "ret_max": float(returns.max()),
+        "ret_cvar": lower_tail_mean(returns, alpha),
+        "len_mean": float(lengths.mean()),
+    }
+
+
+# -- the sweep --------------------------------------------------------------------------------
+def evaluate_runs(
+    run_dirs: Sequence[str | Path],
+    disturbance: str,
+    levels: Sequence[float] | None = None,
+    episodes: int = 10,
+    deterministic: bool = False,
+    policy: str = "final",
+    alpha: float = 0.9,
+    seed: int = 0,
+    out: str | Path | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Evaluate each run's policy under ``disturbance`` at each level: one row per (run, level).
+
+    Args:
+        run_dirs: run folders made by ``paper-repro train``.
+        disturbance: one of :data:`DISTURBANCES`.
+        levels: mass scales k (``mass``) or budgets eps (raw observation units); default
+            :func:`paper_repro.perturb.default_levels` for each run's env.
+        episodes: episodes per row, played in parallel env copies.
+        deterministic: act with the mean action instead of sampling (the authors sample).
+        policy: ``final`` or ``best`` (``policy_best.safetensors``).
+        alpha: CVaR level of ``ret_cvar`` (mean of the worst 1 - alpha of the returns).
+        seed: evaluation seed (``eval_seed`` column); see the module notes.
+        out: CSV path; if it exists, finished rows (same :data:`KEY_COLUMNS`) are kept and not
+            redone, and the file is rewritten atomically after every new row.
+        progress: show a tqdm bar over rows.
+
+    Returns:
+        DataFrame with :data:`COLUMNS`, the requested rows in order (run, then level).
+    """
+    _check_common(disturbance, episodes, policy, alpha, seed)
+    episodes, seed = int(episodes), int(seed)
+    if levels is not None:
+        levels = _check_levels(disturbance, levels)
+    run_dirs = [str(r) for r in run_dirs]
+    if not run_dirs:
+        raise ValueError("no run folders given")
+    # Validate everything before the first episode: a bad run folder should not surface hours in.
+    agents = {}
+    plans: list[tuple[str, list[float]]] = []
+    for r in run_dirs:
+        actor, critic, cfg = load_agent(r, policy)
+        agents[r] = (actor, critic, cfg)
+        if disturbance == "mass":
+            probe = make_env(cfg.env_id)
+            try:
+                _mujoco_parts(probe)
+            except ValueError as err:
+                raise ValueError(f"{r}: cannot apply a mass disturbance: {err}") from err
+            finally:
+                probe.close()
+        lv = (
+            levels
+            if levels is not None
+            else [float(x) for x in default_levels(disturbance, cfg.env_id)]
+        )
+        plans.append((r, lv))
+
+    out_path = Path(out) if out is not None else None
+    all_rows = _read_existing(out_path) if out_path is not None else []
+    done = {_row_key(row): row for row in all_rows}
+    total = sum(len(lv) for _, lv in plans)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, unit="row", desc=f"evaluate {disturbance}")
+    result: list[dict] = []
+    try:
+        for r, lv in plans:
+            actor, critic, cfg = agents[r]
+            envs: list[gym.Env] | None = None
+            try:
+                for level in lv:
+                    base = {
+                        "run_dir": r,
+                        "algo": cfg.algo,
+                        "env_id": cfg.env_id,
+                        "seed": cfg.seed,
+                        "policy": policy,
+                        "disturbance": disturbance,
+                        "level": float(level),
+                        "episodes": episodes,
+                        "deterministic": bool(deterministic),
+                        "eval_seed": seed,
+                        "alpha": float(alpha),
+                    }
+                    key = _row_key(base)
+                    if key in done:
+                        result.append(done[key])
+                        if bar is not None:
+                            bar.update(1)
+                        continue
+                    if envs is None:
+                        envs = _make_envs(cfg, episodes)
+                    torch.set_num_threads(1)
+                    batch = run_episodes(
+                        actor, critic, envs, disturbance, float(level), seed, deterministic
+                    )
+                    row = dict(base)
+                    row["torso_mass"] = (
+                        float(level) * original_torso_mass(envs[0])
+                        if disturbance == "mass"
+                        else None
+                    )
+                    row.update(_summary(batch.returns, batch.lengths, alpha))
+                    row = {c: row.get(c) for c in COLUMNS}
+                    result.append(row)
+                    all_rows.append(row)
+                    done[key] = row
+                    if out_path is not None:
+                        _write(out_path, all_rows, COLUMNS)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(level=f"{level:.3g}", ret=f"{row['ret_mean']:.1f}")
+            finally:
+                for env in envs or []:
+                    env.close()
+    finally:
+        if bar is not None:
+            bar.close()
+    return pd.DataFrame(result, columns=COLUMNS)
+
+
+# -- value function range ---------------------------------------------------------------------
+def mc_horizon(gamma: float, max_ep_len: int) -> int:
+    """Steps dropped at the end of a time-limit-truncated episode for the Monte Carlo VFR.
+
+    ``G_t`` there misses ``gamma^(T - t)`` of the future; we keep only t <= T - 1 - H with
+    ``H = min(ceil(1 / (1 - gamma)), max_ep_len // 2)``, the discount's effective horizon, capped
+    so that half of every full-length episode still counts (gamma 0.999 would drop all 1000).
+    """
+    h = math.ceil(1.0 / (1.0 - gamma)) if gamma < 1 else max_ep_len
+    return int(min(h, max_ep_len // 2))
+
+
+def returns_to_go(rew: np.ndarray, gamma: float) -> np.ndarray:
+    """``G_t = sum_{k >= t} gamma^(k - t) r_k`` within the episode. (T,) -> (T,)."""
+    g = np.zeros(len(rew))
+    acc = 0.0
+    for t in range(len(rew) - 1, -1, -1):
+        acc = rew[t] + gamma * acc
+        g[t] = acc
+    return g
+
+
+def value_function_ranges(
+    batch: EpisodeBatch, critic: Critic, gamma: float, max_ep_len: int
+) -> tuple[float, float]:
+    """(VFR by the critic, VFR by Monte Carlo) over the states visited in ``batch`` (recorded).
+
+    * critic: ``max V(s_t) - min V(s_t)`` over every visited s_t (terminal states excluded).
+    * Monte Carlo: ``max G_t - min G_t`` over the visited s_t with a trustworthy G_t: every step of
+      a terminated episode (G_t is exact), and steps t <= T - 1 - H of a time-limit-truncated one
+      (:func:`mc_horizon`). NaN if no step qualifies. G_t is the return-to-go under the
+      evaluation's stochastic draws, a one-sample estimate of V, so its range also reflects the
+      return's randomness and is typically wider than the critic's.
+    """
+    states = np.concatenate(batch.obs)
+    v = critic.values(states)
+    vfr_critic = float(v.max() - v.min())
+    h = mc_horizon(gamma, max_ep_len)
+    kept = []
+    for rew, term in zip(batch.rew, batch.terminated, strict=True):
+        g = returns_to_go(rew, gamma)
+        kept.append(g if term else g[: max(len(g) - h, 0)])
+    kept_all = np.concatenate(kept) if kept else np.array([])
+    vfr_mc = float(kept_all.max() - kept_all.min()) if kept_all.size else float("nan")
+    return vfr_critic, vfr_mc
+
+
+def policy_risk_stats(
+    run_dirs: Sequence[str | Path],
+    episodes: int = 10,
+    policy: str = "final",
+    alpha: float = 0.9,
+    seed: int = 0,
+    out: str | Path | None = None,
+    deterministic: bool = False,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Return mean, CVaR and VFR (two estimates) of each run's policy on the undisturbed task.
+
+    One row per run with :data:`RISK_COLUMNS`. The episodes are those of ``evaluate_runs`` with
+    disturbance ``none`` and the same seed (so ``ret_mean`` matches that row). VFR: see
+    :func:`value_function_ranges`; the discount is the run's own ``gamma``.
+    """
+    _check_common("none", episodes, policy, alpha, seed)
+    run_dirs = [str(r) for r in run_dirs]
+    if not run_dirs:
+        raise ValueError("no run folders given")
+    agents = {r: load_agent(r, policy) for r in run_dirs}
+    rows = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(run_dirs), unit="run", desc="risk stats")
+    try:
+        for r in run_dirs:
+            actor, critic, cfg = agents[r]
+            envs = _make_envs(cfg, int(episodes))
+            try:
+                torch.set_num_threads(1)
+                batch = run_episodes(
+                    actor, critic, envs, "none", 0.0, int(seed), deterministic, record=True
+                )
+            finally:
+                for env in envs:
+                    env.close()
+            vfr_critic, vfr_mc = value_function_ranges(batch, critic, cfg.gamma, cfg.max_ep_len)
+            rows.append(
+                {
+                    "run_dir": r,
+                    "algo": cfg.algo,
+                    "env_id": cfg.env_id,
+                    "seed": cfg.seed,
+                    "policy": policy,
+                    "episodes": int(episodes),
+                    "ret_mean": float(batch.returns.mean()),
+                    "ret_cvar": lower_tail_mean(batch.returns, alpha),
+                    "vfr_critic": vfr_critic,
+                    "vfr_mc": vfr_mc,
+                }
+            )
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    if out is not None:
+        _write(Path(out), rows, RISK_COLUMNS)
+    return pd.DataFrame(rows, columns=RISK_COLUMNS)
