@@ -1,4 +1,4 @@
-"""``paper-repro`` command line: train, figures (and, as they land, evaluate, sweep, bench)."""
+"""``paper-repro`` command line: train, sweep, figures (and, as they land, evaluate, bench)."""
 
 from __future__ import annotations
 
@@ -34,6 +34,45 @@ def _figures(args: argparse.Namespace) -> int:
     from paper_repro.notebooks import run_all
 
     run_all(profile=args.profile, figures_dir=args.figures_dir, quick=args.quick, only=args.only)
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from paper_repro.sweep import sweep
+
+    result = sweep(
+        args.profile,
+        executor=args.executor,
+        jobs=args.jobs,
+        address=args.address,
+        results=args.results,
+        progress=not args.no_progress,
+        log=print if args.no_progress else None,
+    )
+    if result.failed:
+        print(
+            f"paper-repro sweep: {len(result.failed)} job(s) failed: {', '.join(result.failed)}"
+            f" (errors in {result.results / 'manifest.json'})",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import importlib
+    from pathlib import Path
+
+    bench_dir = Path(__file__).resolve().parent.parent / "benchmarks"
+    if not (bench_dir / "throughput.py").exists():
+        raise FileNotFoundError(
+            f"{bench_dir} not found: `paper-repro bench` runs from a source checkout"
+        )
+    sys.path.insert(
+        0, str(bench_dir)
+    )  # importable by name, also in the spawned measurement processes
+    module = importlib.import_module("throughput")
+    module.run(args.env, steps=args.steps, out=args.out, include_sb3=not args.no_sb3)
     return 0
 
 
@@ -126,6 +165,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
 
+    b = sub.add_parser("bench", help="training throughput side by side (benchmarks/throughput.py)")
+    b.add_argument("--env", nargs="+", default=["Hopper-v5"])
+    b.add_argument("--steps", type=int, default=40_000, help="training steps per measurement")
+    b.add_argument("--out", default="benchmarks/results/throughput.json")
+    b.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 even if installed")
+    b.set_defaults(func=_bench)
+
     e = sub.add_parser(
         "evaluate",
         help="returns under a mass change, observation noise or an observation attack",
@@ -165,6 +211,31 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--quick", action="store_true", help="small parameters (seconds per notebook)")
     f.add_argument("--only", nargs="*", default=None, help="notebook names to run")
     f.set_defaults(func=_figures)
+
+    s = sub.add_parser(
+        "sweep",
+        help="train and evaluate every missing (algorithm, env, seed) of a profile",
+        description="Train and evaluate every (algorithm, env, seed) of a profile that is not "
+        "done yet: complete runs are skipped, unfinished ones resumed. Exits 1 if a job failed.",
+    )
+    s.add_argument(
+        "--profile", required=True, help="profiles/<name>.toml (smoke, lite, paper) or a path"
+    )
+    s.add_argument(
+        "--executor",
+        choices=["local", "ray"],
+        default="local",
+        help="local worker processes (default) or Ray tasks",
+    )
+    s.add_argument(
+        "--jobs", type=int, default=None, help="tasks at once (default: the number of cores)"
+    )
+    s.add_argument(
+        "--address", default=None, help="Ray cluster address (default: start a local Ray instance)"
+    )
+    s.add_argument("--results", default=None, help="results folder (default results/<profile>)")
+    s.add_argument("--no-progress", action="store_true", help="log lines only, no progress bar")
+    s.set_defaults(func=_sweep)
     return p
 
 

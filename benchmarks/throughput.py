@@ -1,0 +1,286 @@
+"""Training throughput, side by side in one invocation (``paper-repro bench``).
+
+Measures, for each env named (default Hopper-v5), each in a fresh subprocess so peak memory is
+its own:
+
+* the limit: physics-only stepping (``mj_step`` x frame_skip, random actions) on 1 core and on
+  all cores (one process per core), and Gymnasium's own single-env step rate;
+* this project's training steps/s (environment steps per wall second, updates included) for PPO
+  and CPPO at the paper's hyperparameters, on 1 core (Gymnasium backend, no pipelining,
+  1 physics thread) and on all cores (threaded backend, pipelined critic fit);
+* Stable-Baselines3 PPO at its defaults and at SpinningUp-like settings, when it is installed;
+* peak resident memory of each.
+
+Ratios are computed between numbers measured in the same run; absolute rates drift on a shared
+machine.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import resource
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# -- the limit ------------------------------------------------------------------------------
+def physics_only(env_id: str, steps: int, seed: int = 0, barrier=None) -> float:
+    """Env steps/s of raw mj_step x frame_skip with random controls (resets when unhealthy-ish)."""
+    import gymnasium as gym
+    import mujoco
+
+    env = gym.make(env_id).unwrapped
+    m, d = env.model, mujoco.MjData(env.model)
+    rng = np.random.default_rng(seed)
+    ctrl = rng.uniform(-1, 1, (1000, m.nu))
+    fs = env.frame_skip
+    mujoco.mj_resetData(m, d)
+    if barrier is not None:
+        barrier.wait()  # all cores start stepping together, after their imports
+    t = time.perf_counter()
+    for i in range(steps):
+        d.ctrl[:] = ctrl[i % 1000]
+        mujoco.mj_step(m, d, fs)
+        if i % 1000 == 999:
+            mujoco.mj_resetData(m, d)
+    return steps / (time.perf_counter() - t)
+
+
+def _physics_worker(env_id: str, steps: int, seed: int, barrier, queue) -> None:
+    queue.put(physics_only(env_id, steps, seed, barrier))
+
+
+def physics_all_cores(env_id: str, steps: int) -> float:
+    """Sum of the per-process rates of one raw-physics process per core, started together."""
+    n = os.cpu_count() or 1
+    ctx = mp.get_context("spawn")
+    barrier, queue = ctx.Barrier(n), ctx.Queue()
+    procs = [
+        ctx.Process(target=_physics_worker, args=(env_id, steps, s, barrier, queue))
+        for s in range(n)
+    ]
+    for p in procs:
+        p.start()
+    rates = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return float(sum(rates))
+
+
+def gymnasium_single_env(env_id: str, steps: int) -> float:
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (1000, *env.action_space.shape)).astype(np.float32)
+    t = time.perf_counter()
+    for i in range(steps):
+        _, _, te, tr, _ = env.step(acts[i % 1000])
+        if te or tr:
+            env.reset()
+    return steps / (time.perf_counter() - t)
+
+
+# -- this project ---------------------------------------------------------------------------
+def project_training(env_id: str, algo: str, steps: int, all_cores: bool) -> float:
+    import tempfile
+
+    from paper_repro.train import read_progress, train
+
+    overrides = (
+        {"env_backend": "auto", "physics_threads": os.cpu_count() or 1, "pipeline_value_fit": True}
+        if all_cores
+        else {"env_backend": "gymnasium", "physics_threads": 1, "pipeline_value_fit": False}
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        train(
+            algo,
+            env_id=env_id,
+            seed=0,
+            total_steps=steps,
+            out=tmp,
+            overrides=overrides,
+            progress_bar=False,
+        )
+        wall = time.perf_counter() - t
+        rows = read_progress(Path(tmp) / "progress.csv")
+    # Exclude the first epoch (env construction, first-call overheads) from the rate.
+    if len(rows) > 2:
+        return (rows[-1]["total_steps"] - rows[0]["total_steps"]) / (
+            rows[-1]["time"] - rows[0]["time"]
+        )
+    return steps / wall
+
+
+# -- Stable-Baselines3 ----------------------------------------------------------------------
+def sb3_ppo(env_id: str, steps: int, spinningup_like: bool) -> float:
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    env = gym.make(env_id)
+    if spinningup_like:
+        kwargs = dict(
+            n_steps=4000,
+            batch_size=4000,
+            n_epochs=80,
+            gamma=0.99,
+            gae_lambda=0.97,
+            learning_rate=3e-4,
+            clip_range=0.2,
+            target_kl=0.01,
+            ent_coef=0.0,
+            policy_kwargs=dict(
+                net_arch=dict(pi=[64, 32], vf=[64, 32]),
+                activation_fn=torch.nn.Tanh,
+                log_std_init=-0.5,
+            ),
+        )
+    else:
+        kwargs = {}
+    model = PPO("MlpPolicy", env, seed=0, device="cpu", verbose=0, **kwargs)
+    t = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    return model.num_timesteps / (time.perf_counter() - t)
+
+
+def _measure(job: tuple[str, dict]) -> dict[str, Any]:
+    name, kw = job
+    fn = {
+        "physics_1core": physics_only,
+        "physics_all_cores": physics_all_cores,
+        "gymnasium_1env": gymnasium_single_env,
+        "project": project_training,
+        "sb3_ppo": sb3_ppo,
+    }[name]
+    t = time.perf_counter()
+    rate = fn(**kw)
+    return {"steps_per_s": rate, "peak_rss_mib": _peak_rss_mib(), "wall_s": time.perf_counter() - t}
+
+
+def _child(job: tuple[str, dict], queue) -> None:
+    try:
+        queue.put(_measure(job))
+    except BaseException as err:  # report, do not hang the parent
+        queue.put({"error": f"{type(err).__name__}: {err}"})
+
+
+def _run_isolated(job: tuple[str, dict]) -> dict[str, Any]:
+    """One measurement in a fresh (non-daemonic: it may start its own workers) process."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(job, queue))
+    proc.start()
+    result = queue.get()
+    proc.join()
+    if "error" in result:
+        raise RuntimeError(f"benchmark {job[0]} failed: {result['error']}")
+    return result
+
+
+def sb3_available() -> bool:
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run(
+    envs: list[str],
+    steps: int = 40_000,
+    physics_steps: int = 20_000,
+    out: str | None = None,
+    include_sb3: bool = True,
+) -> dict[str, Any]:
+    """Run every measurement for every env, print a table and write JSON; returns the results."""
+    import platform
+
+    from paper_repro.train import git_commit, package_versions
+
+    results: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        "versions": package_versions(),
+        "git": git_commit(),
+        "steps": steps,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "envs": {},
+    }
+    for env_id in envs:
+        jobs: list[tuple[str, str, dict]] = [
+            ("physics, 1 core", "physics_1core", {"env_id": env_id, "steps": physics_steps}),
+            ("physics, all cores", "physics_all_cores", {"env_id": env_id, "steps": physics_steps}),
+            ("gymnasium, 1 env", "gymnasium_1env", {"env_id": env_id, "steps": physics_steps}),
+        ]
+        for algo in ("ppo", "cppo"):
+            for all_cores in (False, True):
+                label = f"project {algo}, {'all cores' if all_cores else '1 core'}"
+                jobs.append(
+                    (
+                        label,
+                        "project",
+                        {"env_id": env_id, "algo": algo, "steps": steps, "all_cores": all_cores},
+                    )
+                )
+        if include_sb3 and sb3_available():
+            jobs.append(
+                (
+                    "SB3 PPO, defaults",
+                    "sb3_ppo",
+                    {"env_id": env_id, "steps": steps, "spinningup_like": False},
+                )
+            )
+            jobs.append(
+                (
+                    "SB3 PPO, SpinningUp-like",
+                    "sb3_ppo",
+                    {"env_id": env_id, "steps": steps, "spinningup_like": True},
+                )
+            )
+        rows = {}
+        for label, name, kw in jobs:
+            print(f"  {env_id}: {label} ...", flush=True)
+            rows[label] = _run_isolated((name, kw))
+        ratios = {}
+        limit = rows["physics, all cores"]["steps_per_s"]
+        for algo in ("ppo", "cppo"):
+            mine = rows[f"project {algo}, all cores"]["steps_per_s"]
+            ratios[f"{algo} all cores / physics all cores"] = mine / limit
+            if "SB3 PPO, SpinningUp-like" in rows:
+                ratios[f"{algo} all cores / SB3 SpinningUp-like"] = (
+                    mine / rows["SB3 PPO, SpinningUp-like"]["steps_per_s"]
+                )
+                ratios[f"{algo} all cores / SB3 defaults"] = (
+                    mine / rows["SB3 PPO, defaults"]["steps_per_s"]
+                )
+            ratios[f"{algo} all cores / {algo} 1 core"] = (
+                mine / rows[f"project {algo}, 1 core"]["steps_per_s"]
+            )
+        results["envs"][env_id] = {"rows": rows, "ratios": ratios}
+        print_table(env_id, rows, ratios)
+    if out:
+        from paper_repro.io import write_json_atomic
+
+        write_json_atomic(out, results)
+        print(f"wrote {out}")
+    return results
+
+
+def print_table(env_id: str, rows: dict[str, dict], ratios: dict[str, float]) -> None:
+    print(f"\n{env_id}")
+    print(f"  {'measurement':34s} {'steps/s':>10s} {'peak MiB':>9s}")
+    for label, r in rows.items():
+        print(f"  {label:34s} {r['steps_per_s']:10.0f} {r['peak_rss_mib']:9.0f}")
+    for k, v in ratios.items():
+        print(f"  ratio {k:44s} {v:6.2f}")
