@@ -1,0 +1,505 @@
+"""Experiment profiles: which runs to train and how to evaluate them, as TOML data files.
+
+A profile lives in ``profiles/<name>.toml`` (or any path) and is read with :func:`load_profile`,
+which checks every key and number and raises ``ValueError`` naming the offending entry.
+The format (every table but the first block optional)::
+
+    description = "what this profile is for"
+    algos = ["ppo", "cppo"]             # from paper_repro.config.CONFIGS
+    envs = ["Hopper-v5"]                # Gymnasium ids, or 'module:Name-vN'
+    seeds = [0, 1]                      # or {start = 0, count = 10}
+    total_steps = 8000                  # environment steps per run
+
+    [overrides]                         # config fields for every run (make_config validates)
+    steps_per_epoch = 2000
+    [env_overrides."Hopper-v5"]         # ... for the runs on one environment
+    max_ep_len = 500
+    [algo_overrides.cppo]               # ... for the runs of one algorithm (applied last)
+    eta_lr = 5.0
+
+    [evaluate]                          # defaults of every disturbance below
+    episodes = 5
+    deterministic = false               # the authors' scripts use stochastic policies
+    policy = "final"                    # "final", "best", or a list of both
+    alpha = 0.9                         # CVaR level of the ret_cvar column
+    seed = 0                            # evaluation seed
+    [evaluate.none]                     # one table per disturbance (see DISTURBANCES)
+    [evaluate.mass]
+    levels = "default"                  # evaluate.py's default grid for each env ...
+    [evaluate.noise]
+    levels = "authors"                  # ... the authors' preset (paper_repro.perturb) ...
+    [evaluate.fgsm]
+    levels = [0.0, 0.1, 0.2]            # ... explicit levels,
+    episodes = 3                        # and any [evaluate] setting, for this disturbance only
+    [evaluate.critic]
+    levels = { default = "default", "Hopper-v5" = [0.0, 0.075] }   # ... or per environment
+
+    [risk]                              # return, CVaR and VFR of each policy (policy_risk_stats)
+    episodes = 10                       # optional: policy, deterministic, alpha, seed
+
+Overrides are layered: ``total_steps``, then ``[overrides]``, then ``env_overrides``, then
+``algo_overrides``. Levels are those of :func:`paper_repro.evaluate.evaluate_runs`: mass scales
+k for ``mass`` (every body mass times k; 1 is the unchanged task), perturbation sizes eps (raw
+observation units) for the observation disturbances; ``none`` takes no levels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from paper_repro.config import CONFIGS, make_config
+
+PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
+# Those of paper_repro.evaluate (kept here so that reading a profile needs no torch).
+DISTURBANCES = ("none", "mass", "noise", "fgsm", "critic", "mad", "uniform")
+POLICIES = ("final", "best")
+DEFAULT_LEVELS = "default"  # evaluate.py's default grid (paper_repro.perturb.default_levels)
+AUTHORS_LEVELS = "authors"  # the authors' preset (paper_repro.perturb.authors_protocol)
+
+_TOP_KEYS = {
+    "name",
+    "description",
+    "algos",
+    "envs",
+    "seeds",
+    "total_steps",
+    "overrides",
+    "env_overrides",
+    "algo_overrides",
+    "evaluate",
+    "risk",
+}
+_EVAL_SETTINGS = {"episodes", "deterministic", "policy", "alpha", "seed"}
+_RISK_KEYS = {"episodes", "policy", "deterministic", "alpha", "seed"}
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """How to evaluate every run under one disturbance.
+
+    ``levels`` maps an env id (or ``"*"`` for all others) to a tuple of levels, to ``None`` for
+    the disturbance's default grid, or to ``"authors"`` for the authors' preset.
+    """
+
+    disturbance: str
+    levels: Mapping[str, tuple[float, ...] | str | None]
+    episodes: int
+    deterministic: bool
+    policies: tuple[str, ...]
+    alpha: float
+    seed: int
+
+    def levels_for(self, env_id: str) -> list[float] | None:
+        """The levels to use on ``env_id``: a list, or None for evaluate.py's default grid."""
+        lv = self.levels.get(env_id, self.levels.get("*"))
+        if lv == AUTHORS_LEVELS:
+            return _authors_levels(self.disturbance, env_id)
+        return None if lv is None else list(lv)
+
+
+@dataclass(frozen=True)
+class RiskSpec:
+    """Settings of ``policy_risk_stats`` (returns, CVaR and VFR of each run's policy)."""
+
+    episodes: int
+    policies: tuple[str, ...]
+    deterministic: bool
+    alpha: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (algorithm, env, seed) of a profile: where it lives and how it is trained."""
+
+    algo: str
+    env_id: str
+    seed: int
+    total_steps: int
+    overrides: dict[str, Any]
+
+    @property
+    def key(self) -> str:
+        return f"{self.algo}/{self.env_id}/seed{self.seed}"
+
+    def run_dir(self, results: str | Path) -> Path:
+        """``<results>/runs/<algo>/<env>/seed<k>``."""
+        return Path(results) / "runs" / self.algo / _safe_name(self.env_id) / f"seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A validated profile (see the module docstring for the file format)."""
+
+    name: str
+    path: Path
+    description: str
+    algos: tuple[str, ...]
+    envs: tuple[str, ...]
+    seeds: tuple[int, ...]
+    total_steps: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+    env_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    algo_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    evaluations: tuple[EvalSpec, ...] = ()
+    risk: RiskSpec | None = None
+
+    def run_overrides(self, algo: str, env_id: str) -> dict[str, Any]:
+        """The config overrides of one run, layered (profile < env < algo); total_steps included."""
+        out: dict[str, Any] = {"total_steps": self.total_steps}
+        out.update(self.overrides)
+        out.update(self.env_overrides.get(env_id, {}))
+        out.update(self.algo_overrides.get(algo, {}))
+        return out
+
+    def jobs(self) -> list[Job]:
+        """Every (algo, env, seed), ordered env, seed, algo (slow environments are not bunched)."""
+        jobs = []
+        for env_id in self.envs:
+            for seed in self.seeds:
+                for algo in self.algos:
+                    ov = self.run_overrides(algo, env_id)
+                    total = int(ov.pop("total_steps"))
+                    jobs.append(Job(algo, env_id, seed, total, ov))
+        return jobs
+
+    def eval_fingerprint(self) -> str:
+        """A hash of the evaluation settings; a run evaluated with other settings is redone."""
+        spec = {
+            "evaluations": [
+                {
+                    "disturbance": e.disturbance,
+                    "levels": {
+                        k: (list(v) if isinstance(v, tuple) else v) for k, v in e.levels.items()
+                    },
+                    "episodes": e.episodes,
+                    "deterministic": e.deterministic,
+                    "policies": list(e.policies),
+                    "alpha": e.alpha,
+                    "seed": e.seed,
+                }
+                for e in self.evaluations
+            ],
+            "risk": None
+            if self.risk is None
+            else {
+                "episodes": self.risk.episodes,
+                "policies": list(self.risk.policies),
+                "deterministic": self.risk.deterministic,
+                "alpha": self.risk.alpha,
+                "seed": self.risk.seed,
+            },
+        }
+        return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _safe_name(env_id: str) -> str:
+    """A folder name for an env id ('pkg.mod:Name-v0' -> 'pkg.mod_Name-v0')."""
+    return env_id.replace(":", "_").replace("/", "_")
+
+
+def profile_path(name_or_path: str | Path) -> Path:
+    """``smoke`` -> ``<repo>/profiles/smoke.toml``; an existing path or ``*.toml`` is taken as is."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or len(p.parts) > 1:
+        return p
+    return PROFILES_DIR / f"{name_or_path}.toml"
+
+
+def available_profiles() -> list[str]:
+    return sorted(p.stem for p in PROFILES_DIR.glob("*.toml"))
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """Read and validate a profile by name (``profiles/<name>.toml``) or path.
+
+    Raises:
+        FileNotFoundError: no such profile (the message lists the available ones).
+        ValueError: a key is unknown or a value is out of range; the message names it.
+    """
+    path = profile_path(name_or_path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no profile {str(name_or_path)!r} (looked for {path}); "
+            f"available: {', '.join(available_profiles()) or 'none'}"
+        )
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"profile {path}: not valid TOML ({err})") from None
+    try:
+        return parse_profile(data, name=data.get("name", path.stem), path=path)
+    except ValueError as err:
+        raise ValueError(f"profile {path}: {err}") from None
+
+
+def parse_profile(
+    data: Mapping[str, Any], name: str = "custom", path: Path | None = None
+) -> Profile:
+    """Validate a profile given as a dict (what ``tomllib`` returns)."""
+    _no_unknown(data, _TOP_KEYS, "top level")
+    for key in ("algos", "envs", "seeds", "total_steps"):
+        if key not in data:
+            raise ValueError(f"missing required key {key!r}")
+    if not isinstance(name, str) or not name or "/" in name:
+        raise ValueError(f"name must be a non-empty string without '/'; got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ValueError("description must be a string")
+
+    algos = _str_list(data["algos"], "algos")
+    for a in algos:
+        if a not in CONFIGS:
+            raise ValueError(f"unknown algorithm {a!r} in algos; allowed: {', '.join(CONFIGS)}")
+    envs = _str_list(data["envs"], "envs")
+    for e in envs:
+        _check_env_id(e)
+    seeds = _seeds(data["seeds"])
+    total_steps = _positive_int(data["total_steps"], "total_steps")
+
+    overrides = _table(data.get("overrides", {}), "overrides")
+    env_overrides = _table(data.get("env_overrides", {}), "env_overrides")
+    algo_overrides = _table(data.get("algo_overrides", {}), "algo_overrides")
+    for e, ov in env_overrides.items():
+        if e not in envs:
+            raise ValueError(f"env_overrides names {e!r}, which is not in envs {list(envs)}")
+        _table(ov, f"env_overrides.{e}")
+    for a, ov in algo_overrides.items():
+        if a not in algos:
+            raise ValueError(f"algo_overrides names {a!r}, which is not in algos {list(algos)}")
+        _table(ov, f"algo_overrides.{a}")
+
+    profile = Profile(
+        name=name,
+        path=path or Path(f"{name}.toml"),
+        description=description,
+        algos=algos,
+        envs=envs,
+        seeds=seeds,
+        total_steps=total_steps,
+        overrides=dict(overrides),
+        env_overrides={k: dict(v) for k, v in env_overrides.items()},
+        algo_overrides={k: dict(v) for k, v in algo_overrides.items()},
+    )
+    # Every run's config must build: make_config checks keys, types and ranges.
+    for env_id in envs:
+        for algo in algos:
+            ov = profile.run_overrides(algo, env_id)
+            for k in ("algo", "env_id", "seed"):
+                if k in ov:
+                    raise ValueError(f"overrides may not set {k!r}; use the algos/envs/seeds lists")
+            try:
+                cfg = make_config(algo, {**ov, "env_id": env_id, "seed": seeds[0]})
+            except ValueError as err:
+                raise ValueError(f"overrides for {algo} on {env_id}: {err}") from None
+            if cfg.total_steps < cfg.steps_per_epoch:
+                raise ValueError(
+                    f"{algo} on {env_id}: total_steps ({cfg.total_steps}) is below steps_per_epoch"
+                    f" ({cfg.steps_per_epoch}): not even one epoch"
+                )
+
+    evaluations, risk = _evaluations(data.get("evaluate", {}), data.get("risk"), envs)
+    return Profile(**{**profile.__dict__, "evaluations": evaluations, "risk": risk})
+
+
+# -- validation helpers -------------------------------------------------------------------------
+def _no_unknown(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ValueError(
+            f"unknown key(s) {', '.join(map(repr, unknown))} in {where}; "
+            f"allowed: {', '.join(sorted(allowed))}"
+        )
+
+
+def _table(v: Any, what: str) -> Mapping[str, Any]:
+    if not isinstance(v, Mapping):
+        raise ValueError(f"{what} must be a table (key = value pairs); got {v!r}")
+    return v
+
+
+def _str_list(v: Any, what: str) -> tuple[str, ...]:
+    if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
+        raise ValueError(f"{what} must be a non-empty list of strings; got {v!r}")
+    if len(set(v)) != len(v):
+        raise ValueError(f"{what} has duplicates: {v!r}")
+    return tuple(v)
+
+
+def _is_int(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    return isinstance(v, int) or (isinstance(v, float) and math.isfinite(v) and v.is_integer())
+
+
+def _positive_int(v: Any, what: str) -> int:
+    if not _is_int(v) or v <= 0:
+        raise ValueError(f"{what} must be a positive integer; got {v!r}")
+    return int(v)
+
+
+def _seeds(v: Any) -> tuple[int, ...]:
+    if isinstance(v, Mapping):
+        _no_unknown(v, {"start", "count"}, "seeds")
+        start = v.get("start", 0)
+        if not _is_int(start) or start < 0:
+            raise ValueError(f"seeds.start must be an integer >= 0; got {start!r}")
+        count = _positive_int(v.get("count"), "seeds.count")
+        return tuple(range(int(start), int(start) + count))
+    if not isinstance(v, list) or not v or not all(_is_int(s) and s >= 0 for s in v):
+        raise ValueError(
+            f"seeds must be a non-empty list of integers >= 0 or {{start, count}}; got {v!r}"
+        )
+    if len(set(v)) != len(v):
+        raise ValueError(f"seeds has duplicates: {v!r}")
+    return tuple(int(s) for s in v)
+
+
+def _check_env_id(env_id: str) -> None:
+    """Known to Gymnasium's registry, or 'module:Name' whose module imports and registers it."""
+    import gymnasium as gym
+
+    from paper_repro.envs import PAPER_ENVS
+
+    if ":" in env_id:
+        module, name = env_id.split(":", 1)
+        try:
+            importlib.import_module(module)
+        except ImportError as err:
+            raise ValueError(f"env {env_id!r}: cannot import module {module!r} ({err})") from None
+        if name not in gym.registry:
+            raise ValueError(f"env {env_id!r}: module {module!r} registers no {name!r}")
+        return
+    if env_id not in gym.registry:
+        raise ValueError(
+            f"unknown environment {env_id!r} in envs; the paper's are {', '.join(PAPER_ENVS)} "
+            "(any registered Gymnasium id or 'module:Name-vN' works)"
+        )
+
+
+def _number(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{what} must be a finite number; got {v!r}")
+    return float(v)
+
+
+def _authors_levels(disturbance: str, env_id: str) -> list[float]:
+    from paper_repro.perturb import authors_protocol
+
+    return [float(x) for x in authors_protocol(env_id, disturbance)[0]]
+
+
+def _levels(v: Any, disturbance: str, what: str) -> tuple[float, ...] | str | None:
+    if v == DEFAULT_LEVELS:
+        return None
+    if v == AUTHORS_LEVELS:
+        return AUTHORS_LEVELS
+    if not isinstance(v, list) or not v:
+        raise ValueError(
+            f'{what} must be "default", "authors" or a non-empty list of numbers; got {v!r}'
+        )
+    out = tuple(_number(x, what) for x in v)
+    if disturbance == "mass" and any(x <= 0 for x in out):
+        raise ValueError(f"{what}: mass scales k must be > 0; got {list(out)}")
+    if disturbance != "mass" and any(x < 0 for x in out):
+        raise ValueError(f"{what}: perturbation sizes must be >= 0; got {list(out)}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"{what} has duplicates: {list(out)}")
+    return out
+
+
+def _policies(v: Any, what: str) -> tuple[str, ...]:
+    items = [v] if isinstance(v, str) else v
+    if not isinstance(items, list) or not items or any(p not in POLICIES for p in items):
+        raise ValueError(f"{what} must be one of {POLICIES} or a list of them; got {v!r}")
+    if len(set(items)) != len(items):
+        raise ValueError(f"{what} has duplicates: {v!r}")
+    return tuple(items)
+
+
+def _settings(table: Mapping[str, Any], base: dict[str, Any], where: str) -> dict[str, Any]:
+    """Validated episodes/deterministic/policy/alpha/seed of one table, on top of ``base``."""
+    from paper_repro.risk import check_alpha
+
+    out = dict(base)
+    if "episodes" in table:
+        out["episodes"] = _positive_int(table["episodes"], f"{where}.episodes")
+    if "deterministic" in table:
+        if not isinstance(table["deterministic"], bool):
+            raise ValueError(f"{where}.deterministic must be true or false")
+        out["deterministic"] = table["deterministic"]
+    if "policy" in table:
+        out["policies"] = _policies(table["policy"], f"{where}.policy")
+    if "alpha" in table:
+        alpha = _number(table["alpha"], f"{where}.alpha")
+        try:
+            check_alpha(alpha)
+        except ValueError as err:
+            raise ValueError(f"{where}.alpha: {err}") from None
+        out["alpha"] = alpha
+    if "seed" in table:
+        if not _is_int(table["seed"]) or table["seed"] < 0:
+            raise ValueError(f"{where}.seed must be an integer >= 0; got {table['seed']!r}")
+        out["seed"] = int(table["seed"])
+    return out
+
+
+def _evaluations(
+    ev: Any, risk: Any, envs: tuple[str, ...]
+) -> tuple[tuple[EvalSpec, ...], RiskSpec | None]:
+    ev = _table(ev, "evaluate")
+    _no_unknown(ev, _EVAL_SETTINGS | set(DISTURBANCES), "[evaluate] (disturbances and settings)")
+    base = _settings(
+        ev,
+        {"episodes": 5, "deterministic": False, "policies": ("final",), "alpha": 0.9, "seed": 0},
+        "evaluate",
+    )
+    specs = []
+    for d in DISTURBANCES:  # a fixed order, whatever the file's
+        if d not in ev:
+            continue
+        t = _table(ev[d], f"evaluate.{d}")
+        _no_unknown(t, _EVAL_SETTINGS | {"levels"}, f"[evaluate.{d}]")
+        s = _settings(t, base, f"evaluate.{d}")
+        raw = t.get("levels", DEFAULT_LEVELS)
+        if d == "none" and raw != DEFAULT_LEVELS:
+            raise ValueError('evaluate.none takes no levels (leave them out or use "default")')
+        if isinstance(raw, Mapping):
+            levels: dict[str, tuple[float, ...] | str | None] = {}
+            for k, v in raw.items():
+                if k != "default" and k not in envs:
+                    raise ValueError(
+                        f"evaluate.{d}.levels names env {k!r}, which is not in envs {list(envs)}"
+                    )
+                levels["*" if k == "default" else k] = _levels(v, d, f"evaluate.{d}.levels.{k}")
+            levels.setdefault("*", None)
+        else:
+            levels = {"*": _levels(raw, d, f"evaluate.{d}.levels")}
+        spec = EvalSpec(disturbance=d, levels=levels, **s)
+        for env_id in envs:  # "authors" must be defined for every env it applies to
+            if levels.get(env_id, levels["*"]) == AUTHORS_LEVELS:
+                try:
+                    spec.levels_for(env_id)
+                except ValueError as err:
+                    raise ValueError(
+                        f'evaluate.{d}.levels = "authors" on {env_id}: {err} (give that env '
+                        'its own levels, e.g. levels = { default = "authors", "'
+                        f'{env_id}" = "default" }})'
+                    ) from None
+        specs.append(spec)
+    risk_spec = None
+    if risk is not None:
+        r = _table(risk, "risk")
+        _no_unknown(r, _RISK_KEYS, "[risk]")
+        if "episodes" not in r:
+            raise ValueError("[risk] needs episodes")
+        risk_spec = RiskSpec(**_settings(r, base, "risk"))
+    return tuple(specs), risk_spec

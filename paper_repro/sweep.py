@@ -1,0 +1,520 @@
+"""Sweeps: train and evaluate every (algorithm, env, seed) of a profile, locally or with Ray.
+
+``paper-repro sweep --profile smoke`` does what is missing and nothing else: a complete run is not
+retrained, an unfinished one is resumed from its checkpoint, an evaluated run is not re-evaluated
+(unless the profile's evaluation settings changed). One results folder per profile::
+
+    results/<profile>/
+        manifest.json                     every job and its state, rewritten atomically
+        runs/<algo>/<env>/seed<k>/        run folders (see paper_repro.train), each with
+            eval/<disturbance>.<policy>.csv   that run's evaluation tables (written by its job)
+            eval/risk.<policy>.csv            and risk statistics
+            eval/done.json                    the evaluation settings it was done with
+        eval/<disturbance>.csv            every run's rows for one disturbance (merged)
+        risk.csv                          every run's risk statistics (merged)
+
+Each job is two tasks, ``train`` then ``eval``, run by :func:`run_task` in a worker: a process of
+a local pool (``executor="local"``) or a Ray task with one CPU (``executor="ray"``). Workers only
+write inside their own run folder; the sweep process alone writes the manifest and the merged
+tables, always atomically, so parallel jobs never write the same file. A failed task is recorded
+in the manifest with its error and the others go on.
+
+With Ray on a cluster (``address=...``), every node needs this package installed and the results
+folder on a shared file system.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import io
+import multiprocessing
+import os
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from paper_repro.io import read_json, write_json_atomic, write_text_atomic
+from paper_repro.profiles import Job, Profile, load_profile
+
+STATES = ("pending", "trained", "evaluated", "failed")
+EXECUTORS = ("local", "ray")
+
+
+# -- what a worker runs -------------------------------------------------------------------------
+def _limit_threads() -> None:
+    """One core per job: BLAS/OpenMP and torch intra-op threads set to 1."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Run one stage of one job (the function every executor calls); returns what it did.
+
+    ``task["stage"]`` is ``"train"`` (train, or resume, the run in ``task["run_dir"]``) or
+    ``"eval"`` (evaluate it under every disturbance of the profile, then its risk statistics).
+    Only files inside the run folder are written.
+    """
+    _limit_threads()
+    t0 = time.perf_counter()
+    if task["stage"] == "train":
+        out = _train_stage(task)
+    elif task["stage"] == "eval":
+        out = _eval_stage(task)
+    else:
+        raise ValueError(f"unknown stage {task['stage']!r}")
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _train_stage(task: dict[str, Any]) -> dict[str, Any]:
+    from paper_repro.train import CHECKPOINT, train
+
+    run_dir = Path(task["run_dir"])
+    resumed = (run_dir / CHECKPOINT).exists() and not (run_dir / "done.json").exists()
+    res = train(
+        task["algo"],
+        env_id=task["env_id"],
+        seed=task["seed"],
+        total_steps=task["total_steps"],
+        out=run_dir,
+        resume=True,  # only used when an unfinished run's checkpoint is there
+        overrides=task["overrides"],
+        progress_bar=False,
+        stop_after_epochs=task.get("stop_after_epochs"),
+    )
+    done = (run_dir / "done.json").exists()
+    return {
+        "state": "trained" if done else "pending",
+        "epochs": len(res.progress),
+        "resumed": resumed,
+        "already_complete": res.already_complete,
+    }
+
+
+def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
+    from paper_repro.evaluate import evaluate_runs, policy_risk_stats
+
+    run_dir = Path(task["run_dir"])
+    ev_dir = run_dir / "eval"
+    ev_dir.mkdir(parents=True, exist_ok=True)
+    # A per-run table made with other settings is removed: evaluate_runs would keep its rows.
+    specs_path = ev_dir / "specs.json"
+    old_specs = read_json(specs_path) if specs_path.exists() else {}
+    new_specs = {f["file"]: f["spec"] for f in task["files"]}
+    for name, spec in old_specs.items():
+        if new_specs.get(name) != spec:
+            (ev_dir / name).unlink(missing_ok=True)
+    write_json_atomic(specs_path, new_specs)
+    for f in task["files"]:
+        spec = f["spec"]
+        if f["kind"] == "eval":
+            evaluate_runs(
+                [run_dir],
+                spec["disturbance"],
+                levels=spec["levels"],
+                episodes=spec["episodes"],
+                deterministic=spec["deterministic"],
+                policy=spec["policy"],
+                alpha=spec["alpha"],
+                seed=spec["seed"],
+                out=ev_dir / f["file"],
+                progress=False,
+            )
+        else:
+            policy_risk_stats(
+                [run_dir],
+                episodes=spec["episodes"],
+                policy=spec["policy"],
+                deterministic=spec["deterministic"],
+                alpha=spec["alpha"],
+                seed=spec["seed"],
+                out=ev_dir / f["file"],
+                progress=False,
+            )
+    write_json_atomic(
+        ev_dir / "done.json",
+        {"fingerprint": task["fingerprint"], "finished": time.strftime("%Y-%m-%dT%H:%M:%S")},
+    )
+    return {"state": "evaluated", "files": len(task["files"])}
+
+
+# -- executors ------------------------------------------------------------------------------------
+class _LocalExecutor:
+    """Worker processes on this machine (spawned, so each starts clean)."""
+
+    name = "local"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def submit(self, task: dict[str, Any]) -> cf.Future:
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_limit_threads,
+            )
+        return self._pool.submit(run_task, task)
+
+    def worker_died(self) -> None:
+        """A worker was killed: the pool is broken; the next submit starts a new one."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class _RayExecutor:
+    """The same :func:`run_task` as Ray tasks with one CPU each (``max_retries=0``)."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None, workers: int | None):
+        import ray
+
+        self._ray = ray
+        self._started = False
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "configure_logging": True,
+                "logging_level": "warning",
+            }
+            if address is None:
+                kwargs["num_cpus"] = workers or os.cpu_count() or 1
+            ray.init(address=address, **kwargs)
+            self._started = True
+        self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+
+    def submit(self, task: dict[str, Any]) -> cf.Future:
+        return self._remote.remote(task).future()
+
+    def worker_died(self) -> None:
+        pass  # Ray restarts workers itself
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+
+
+# -- the sweep ------------------------------------------------------------------------------------
+@dataclass
+class SweepResult:
+    """What a sweep did: the results folder, its final manifest, and the failed job ids."""
+
+    results: Path
+    manifest: dict[str, Any]
+    failed: list[str]
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def default_results_dir(profile: Profile) -> Path:
+    return Path("results") / profile.name
+
+
+def _eval_files(profile: Profile, job: Job) -> list[dict[str, Any]]:
+    """The per-run tables the eval stage writes, each with the settings it is made with."""
+    files = []
+    for e in profile.evaluations:
+        for pol in e.policies:
+            spec = {
+                "disturbance": e.disturbance,
+                "levels": e.levels_for(job.env_id),
+                "episodes": e.episodes,
+                "deterministic": e.deterministic,
+                "policy": pol,
+                "alpha": e.alpha,
+                "seed": e.seed,
+            }
+            files.append({"kind": "eval", "file": f"{e.disturbance}.{pol}.csv", "spec": spec})
+    if profile.risk is not None:
+        for pol in profile.risk.policies:
+            spec = {
+                "episodes": profile.risk.episodes,
+                "policy": pol,
+                "deterministic": profile.risk.deterministic,
+                "alpha": profile.risk.alpha,
+                "seed": profile.risk.seed,
+            }
+            files.append({"kind": "risk", "file": f"risk.{pol}.csv", "spec": spec})
+    return files
+
+
+def _state_on_disk(run_dir: Path, fingerprint: str, needs_eval: bool) -> str:
+    if not (run_dir / "done.json").exists():
+        return "pending"
+    if not needs_eval:
+        return "evaluated"
+    marker = run_dir / "eval" / "done.json"
+    try:
+        if marker.exists() and read_json(marker).get("fingerprint") == fingerprint:
+            return "evaluated"
+    except (OSError, ValueError):
+        pass
+    return "trained"
+
+
+def _error_text(err: BaseException) -> str:
+    """The error's own type and message (Ray wraps task errors; unwrap them)."""
+    cause = getattr(err, "cause", None)
+    if isinstance(cause, BaseException):
+        err = cause
+    if isinstance(err, cf.process.BrokenProcessPool):
+        return (
+            "the worker process died (killed, or out of memory) while running this job; "
+            "run the sweep again to resume it"
+        )
+    return f"{type(err).__name__}: {err}"
+
+
+def _merge_tables(results: Path, profile: Profile, jobs: list[Job], states: dict[str, str]) -> None:
+    """Concatenate the per-run tables of evaluated jobs into eval/<disturbance>.csv and risk.csv.
+
+    ``run_dir`` is written relative to the results folder, so a results folder can be moved.
+    """
+    import pandas as pd
+
+    done = [j for j in jobs if states[j.key] == "evaluated"]
+    groups: dict[Path, list[Path]] = {}
+    for j in done:
+        ev_dir = j.run_dir(results) / "eval"
+        for f in _eval_files(profile, j):
+            target = (
+                results / "eval" / f"{f['spec']['disturbance']}.csv"
+                if f["kind"] == "eval"
+                else results / "risk.csv"
+            )
+            groups.setdefault(target, [])
+            if (ev_dir / f["file"]).exists():
+                groups[target].append(ev_dir / f["file"])
+    root = str(results.resolve())
+    for target, paths in groups.items():
+        frames = [pd.read_csv(p) for p in paths]
+        frames = [f for f in frames if len(f.columns)]
+        if not frames:
+            continue
+        table = pd.concat(frames, ignore_index=True)
+        if "run_dir" in table.columns:
+            table["run_dir"] = [
+                os.path.relpath(str(r), root) if str(r).startswith(root) else r
+                for r in table["run_dir"]
+            ]
+        buf = io.StringIO()
+        table.to_csv(buf, index=False)
+        write_text_atomic(target, buf.getvalue())
+
+
+def sweep(
+    profile: str | Path | Profile,
+    executor: str = "local",
+    jobs: int | None = None,
+    address: str | None = None,
+    results: str | Path | None = None,
+    progress: bool = True,
+    stop_after_epochs: int | None = None,
+    log: Callable[[str], None] | None = None,
+) -> SweepResult:
+    """Train and evaluate every missing (algorithm, env, seed) of ``profile``.
+
+    Args:
+        profile: a name (``profiles/<name>.toml``), a path, or a loaded :class:`Profile`.
+        executor: ``"local"`` (worker processes here) or ``"ray"`` (Ray tasks, 1 CPU each).
+        jobs: tasks run at once (default: the number of cores; with Ray on a cluster, its CPUs).
+        address: Ray cluster address (``ray.init(address=...)``); None starts a local instance.
+        results: the results folder (default ``results/<profile name>``).
+        progress: show a progress bar over the tasks and a line per finished task.
+        stop_after_epochs: stop each training after this many epochs (as if killed; for tests).
+        log: where the per-task lines go (default: printed above the progress bar).
+
+    Returns:
+        A :class:`SweepResult`; ``failed`` lists the jobs whose train or eval task raised.
+    """
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+    if jobs is not None and jobs < 1:
+        raise ValueError(f"jobs must be >= 1; got {jobs}")
+    if address is not None and executor != "ray":
+        raise ValueError("address is for the ray executor (use --executor ray)")
+    results = Path(results if results is not None else default_results_dir(prof)).resolve()
+    results.mkdir(parents=True, exist_ok=True)
+    all_jobs = prof.jobs()
+    fingerprint = prof.eval_fingerprint()
+    needs_eval = bool(prof.evaluations) or prof.risk is not None
+    manifest_path = results / "manifest.json"
+
+    entries: dict[str, dict[str, Any]] = {}
+    for j in all_jobs:
+        run_dir = j.run_dir(results)
+        entries[j.key] = {
+            "id": j.key,
+            "algo": j.algo,
+            "env_id": j.env_id,
+            "seed": j.seed,
+            "run_dir": os.path.relpath(run_dir, results),
+            "state": _state_on_disk(run_dir, fingerprint, needs_eval),
+            "error": None,
+            "ran": [],  # stages run by this sweep ([] = skipped: complete already)
+        }
+    states = {k: e["state"] for k, e in entries.items()}
+    manifest: dict[str, Any] = {
+        "profile": prof.name,
+        "profile_path": str(prof.path),
+        "eval_fingerprint": fingerprint,
+        "executor": executor,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "finished": None,
+        "counts": {},
+        "jobs": list(entries.values()),
+    }
+
+    def save_manifest() -> None:
+        for k, e in entries.items():
+            states[k] = e["state"]
+        manifest["counts"] = {s: sum(e["state"] == s for e in entries.values()) for s in STATES}
+        manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        write_json_atomic(manifest_path, manifest)
+
+    by_key = {j.key: j for j in all_jobs}
+
+    def task_for(job: Job, stage: str) -> dict[str, Any]:
+        t = {
+            "stage": stage,
+            "algo": job.algo,
+            "env_id": job.env_id,
+            "seed": job.seed,
+            "run_dir": str(job.run_dir(results)),
+        }
+        if stage == "train":
+            t.update(
+                total_steps=job.total_steps,
+                overrides=job.overrides,
+                stop_after_epochs=stop_after_epochs,
+            )
+        else:
+            t.update(files=_eval_files(prof, job), fingerprint=fingerprint)
+        return t
+
+    train_queue = deque(k for k in entries if entries[k]["state"] == "pending")
+    eval_queue = deque(k for k in entries if entries[k]["state"] == "trained")
+    n_tasks = 2 * len(train_queue) + len(eval_queue) if needs_eval else len(train_queue)
+    save_manifest()
+    _merge_tables(results, prof, all_jobs, states)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_tasks, unit="task", desc=f"sweep {prof.name}")
+    say = log or (bar.write if bar is not None else (lambda s: None))
+    skipped = len(all_jobs) - len(train_queue) - len(eval_queue)
+    say(
+        f"sweep {prof.name}: {len(all_jobs)} jobs, {skipped} complete, {len(train_queue)} to "
+        f"train, {len(eval_queue)} to evaluate; results in {results}"
+    )
+
+    ex: _LocalExecutor | _RayExecutor | None = None
+    running: dict[cf.Future, tuple[str, str]] = {}
+    try:
+        if train_queue or eval_queue:
+            if executor == "ray":
+                ex = _RayExecutor(address, jobs)
+            else:
+                ex = _LocalExecutor(jobs or os.cpu_count() or 1)
+        while train_queue or eval_queue or running:
+            # Evaluations first: finished jobs reach the merged tables early.
+            while ex is not None and len(running) < ex.workers and (eval_queue or train_queue):
+                key, stage = (
+                    (eval_queue.popleft(), "eval")
+                    if eval_queue
+                    else (train_queue.popleft(), "train")
+                )
+                running[ex.submit(task_for(by_key[key], stage))] = (key, stage)
+            finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            broken = False
+            for fut in finished:
+                key, stage = running.pop(fut)
+                e = entries[key]
+                e["ran"].append(stage)
+                try:
+                    out = fut.result()
+                except BaseException as err:  # noqa: BLE001 - recorded, the others go on
+                    if isinstance(err, KeyboardInterrupt):
+                        raise
+                    broken |= isinstance(err, cf.process.BrokenProcessPool)
+                    e["state"] = "failed"
+                    e["error"] = _error_text(err)
+                    e["traceback"] = "".join(traceback.format_exception(err))[-4000:]
+                    say(f"FAILED {stage} {key}: {e['error']}")
+                    if bar is not None:
+                        bar.update(2 if stage == "train" and needs_eval else 1)
+                    continue
+                e[f"{stage}_seconds"] = round(out["seconds"], 2)
+                e["error"] = None
+                e.pop("traceback", None)
+                if stage == "train":
+                    e["epochs"] = out["epochs"]
+                    e["resumed"] = out["resumed"]
+                    e["state"] = out["state"]
+                    verb = "resumed and trained" if out["resumed"] else "trained"
+                    if out["state"] == "pending":
+                        verb = f"stopped after {out['epochs']} epochs"
+                    say(f"{verb} {key} in {out['seconds']:.1f} s")
+                    if out["state"] == "trained":
+                        if needs_eval:
+                            eval_queue.append(key)
+                        else:
+                            e["state"] = "evaluated"
+                    elif bar is not None and needs_eval:
+                        bar.update(1)  # its eval task will not run
+                else:
+                    e["state"] = "evaluated"
+                    say(f"evaluated {key} in {out['seconds']:.1f} s")
+                if bar is not None:
+                    bar.update(1)
+            save_manifest()
+            if broken and ex is not None:
+                # The pool is unusable; its other running tasks fail the same way (reported on
+                # the next wait). New tasks go to a fresh pool.
+                ex.worker_died()
+            _merge_tables(results, prof, all_jobs, states)
+    except BaseException:
+        # Interrupted (Ctrl-C) or a bug in the sweep itself: record where things stand.
+        for key, stage in running.values():
+            entries[key].setdefault("interrupted", stage)
+        save_manifest()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        if ex is not None:
+            ex.close()
+
+    manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    save_manifest()
+    _merge_tables(results, prof, all_jobs, states)
+    failed = [k for k, e in entries.items() if e["state"] == "failed"]
+    counts = manifest["counts"]
+    say(
+        f"sweep {prof.name}: "
+        + ", ".join(f"{counts[s]} {s}" for s in STATES if counts[s])
+        + f"; manifest {manifest_path}"
+    )
+    return SweepResult(results, manifest, failed)

@@ -1,0 +1,340 @@
+"""Profiles and sweeps: validation, the smoke profile end to end (local and Ray), exact resume of
+an interrupted sweep, skipping of complete jobs, failed and killed jobs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import tomllib
+from pathlib import Path
+
+import gymnasium as gym
+import pandas as pd
+import pytest
+
+import toy_envs
+from paper_repro.cli import main as cli_main
+from paper_repro.profiles import (
+    DISTURBANCES,
+    available_profiles,
+    load_profile,
+    parse_profile,
+)
+from paper_repro.sweep import sweep
+from paper_repro.train import comparable_progress, read_progress
+
+KILL_FLAG_VAR = "PAPER_REPRO_TEST_KILL_FLAG"
+
+
+# -- toy tasks for failure tests (reached by spawned workers as 'test_sweep:Name-v0') -----------
+class KillOnce(toy_envs.PointTarget):
+    """PointTarget that SIGKILLs its own process once, after ``kill_after`` steps, if the flag
+    file named by $PAPER_REPRO_TEST_KILL_FLAG exists (it is removed first: the retry survives)."""
+
+    kill_after = 500
+    counter = 0
+
+    def step(self, action):
+        KillOnce.counter += 1
+        flag = os.environ.get(KILL_FLAG_VAR)
+        if KillOnce.counter > self.kill_after and flag and os.path.exists(flag):
+            os.remove(flag)
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().step(action)
+
+
+class AlwaysNaN(toy_envs.PointTarget):
+    def step(self, action):
+        obs, _, te, tr, info = super().step(action)
+        return obs, float("nan"), te, tr, info
+
+
+for _name, _cls in (("KillOnce-v0", KillOnce), ("AlwaysNaN-v0", AlwaysNaN)):
+    if _name not in gym.registry:
+        gym.register(id=_name, entry_point=_cls)
+
+
+# -- helpers ------------------------------------------------------------------------------------
+def toml_dumps(d: dict, prefix: str = "") -> str:
+    """A minimal TOML writer for the test profiles: values first, then every dict as a table."""
+
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return json.dumps(v) if isinstance(v, str) else repr(v)
+
+    out = "".join(f"{json.dumps(k)} = {val(v)}\n" for k, v in d.items() if not isinstance(v, dict))
+    for k, v in d.items():
+        if isinstance(v, dict):
+            name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)
+            out += f"\n[{name}]\n" + toml_dumps(v, name)
+    return out
+
+
+def tiny_profile(**changes) -> dict:
+    """A profile much smaller than smoke: 2 algorithms x Hopper x 1 seed, 3 epochs of 400 steps."""
+    prof = {
+        "name": "tiny",
+        "algos": ["ppo", "cppo"],
+        "envs": ["Hopper-v5"],
+        "seeds": [0],
+        "total_steps": 1200,
+        "overrides": {
+            "steps_per_epoch": 400,
+            "num_envs": 2,
+            "max_ep_len": 100,
+            "checkpoint_every": 1,
+            "hidden": [16],
+        },
+        "evaluate": {
+            "episodes": 2,
+            "none": {},
+            "mass": {"levels": [0.8, 1.0]},
+            "noise": {"levels": [0.2]},
+            "fgsm": {"levels": [0.1]},
+            "critic": {"levels": [0.1], "episodes": 1},
+            "mad": {"levels": [0.1]},
+        },
+        "risk": {"episodes": 2},
+    }
+    prof.update(changes)
+    return prof
+
+
+def write_profile(tmp_path: Path, prof: dict, name: str = "tiny.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(toml_dumps(prof))
+    assert tomllib.loads(path.read_text()) == prof  # the helper writes what we mean
+    return path
+
+
+def manifest(results: Path) -> dict:
+    return json.loads((results / "manifest.json").read_text())
+
+
+def tables(results: Path) -> dict[str, pd.DataFrame]:
+    out = {p.stem: pd.read_csv(p) for p in sorted((results / "eval").glob("*.csv"))}
+    out["risk"] = pd.read_csv(results / "risk.csv")
+    return out
+
+
+def mtimes(results: Path) -> dict[str, int]:
+    return {
+        str(p.relative_to(results)): p.stat().st_mtime_ns
+        for p in sorted((results / "runs").rglob("*"))
+        if p.is_file()
+    }
+
+
+# -- profiles -----------------------------------------------------------------------------------
+def test_shipped_profiles_load_and_say_what_the_brief_says():
+    assert {"smoke", "lite", "paper"} <= set(available_profiles())
+    smoke, lite, paper = (load_profile(n) for n in ("smoke", "lite", "paper"))
+    assert set(smoke.algos) == {"ppo", "cppo"} and "Hopper-v5" in smoke.envs
+    assert len(smoke.jobs()) <= 8 and smoke.total_steps <= 10_000
+
+    all_algos = {"vpg", "trpo", "ppo", "pg-cmdp", "cppo", "cppo-code"}
+    all_envs = {"Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Swimmer-v5", "Hopper-v5"}
+    assert set(lite.algos) == all_algos and set(lite.envs) == all_envs
+    assert lite.seeds == (0, 1, 2, 3, 4) and lite.total_steps == 1_000_000
+    assert len(lite.jobs()) == 6 * 5 * 5
+    assert {e.disturbance for e in lite.evaluations} >= {"mass", "noise", "fgsm", "critic", "mad"}
+    assert all(e.episodes == 5 and not e.deterministic for e in lite.evaluations)
+    assert all(e.levels_for(env) is None for e in lite.evaluations for env in lite.envs)
+
+    assert set(paper.algos) == all_algos and set(paper.envs) == all_envs
+    assert paper.seeds == tuple(range(10)) and paper.total_steps == 3_000_000
+    mass = next(e for e in paper.evaluations if e.disturbance == "mass")
+    assert mass.episodes == 5 and len(mass.levels_for("Hopper-v5")) == 100
+    # The authors' torso masses 1..7 (paper units, Hopper 3.53) as mass scales.
+    assert mass.levels_for("Hopper-v5")[0] == pytest.approx(1 / 3.53)
+    assert mass.levels_for("Ant-v5") is None  # not in the paper's mass figure: default grid
+
+
+def test_profile_disturbances_are_evaluates():
+    from paper_repro import evaluate
+
+    assert tuple(DISTURBANCES) == tuple(evaluate.DISTURBANCES)
+
+
+def test_overrides_are_layered_profile_env_algo():
+    prof = parse_profile(
+        tiny_profile(
+            envs=["Hopper-v5", "Swimmer-v5"],
+            env_overrides={"Swimmer-v5": {"gamma": 0.999, "total_steps": 1600}},
+            algo_overrides={"cppo": {"gamma": 0.98, "eta_lr": 2.0}},
+        )
+    )
+    jobs = {j.key: j for j in prof.jobs()}
+    assert len(jobs) == 4
+    assert jobs["ppo/Hopper-v5/seed0"].overrides.get("gamma") is None
+    assert jobs["ppo/Swimmer-v5/seed0"].overrides["gamma"] == 0.999
+    assert jobs["ppo/Swimmer-v5/seed0"].total_steps == 1600
+    assert jobs["cppo/Swimmer-v5/seed0"].overrides["gamma"] == 0.98  # algo beats env
+    assert jobs["cppo/Hopper-v5/seed0"].overrides["eta_lr"] == 2.0
+    assert jobs["ppo/Hopper-v5/seed0"].run_dir("R") == Path("R/runs/ppo/Hopper-v5/seed0")
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"algoz": ["ppo"]}, "unknown key.*'algoz'"),
+        ({"algos": ["ppo", "sac"]}, "unknown algorithm 'sac'"),
+        ({"algos": []}, "algos must be a non-empty list"),
+        ({"envs": ["Hopper-v9"]}, "unknown environment 'Hopper-v9'"),
+        ({"envs": ["no_such_module:X-v0"]}, "cannot import module"),
+        ({"seeds": [0, -1]}, "seeds must be"),
+        ({"seeds": [0, 0]}, "duplicates"),
+        ({"seeds": {"start": 0, "count": 0}}, "seeds.count must be a positive integer"),
+        ({"total_steps": 0}, "total_steps must be a positive integer"),
+        ({"total_steps": 2.5}, "total_steps must be a positive integer"),
+        ({"total_steps": 100}, "not even one epoch"),
+        ({"overrides": {"gama": 0.9}}, "unknown config key.*gama"),
+        ({"overrides": {"gamma": 1.5}}, r"gamma must be in \[0, 1\)"),
+        ({"overrides": {"seed": 3}}, "may not set 'seed'"),
+        ({"env_overrides": {"Ant-v5": {"gamma": 0.9}}}, "not in envs"),
+        ({"algo_overrides": {"trpo": {"delta": 0.1}}}, "not in algos"),
+        ({"algo_overrides": {"ppo": {"delta": 0.1}}}, "unknown config key.*delta"),
+        ({"evaluate": {"fsgm": {"levels": [0.1]}}}, "unknown key.*'fsgm'"),
+        ({"evaluate": {"episodes": 0}}, "evaluate.episodes must be a positive integer"),
+        ({"evaluate": {"noise": {"episodes": "3"}}}, "evaluate.noise.episodes must be"),
+        ({"evaluate": {"deterministic": "no"}}, "deterministic must be true or false"),
+        ({"evaluate": {"policy": "worst"}}, "policy must be one of"),
+        ({"evaluate": {"alpha": 1.5}}, "evaluate.alpha"),
+        ({"evaluate": {"noise": {"levels": "all"}}}, 'must be "default", "authors" or'),
+        ({"evaluate": {"noise": {"levels": []}}}, "non-empty list"),
+        ({"evaluate": {"noise": {"levels": [-0.1]}}}, "must be >= 0"),
+        ({"evaluate": {"mass": {"levels": [0.0, 1.0]}}}, "mass scales k must be > 0"),
+        ({"evaluate": {"mass": {"levels": {"Ant-v5": [1.0]}}}}, "names env 'Ant-v5'"),
+        ({"evaluate": {"none": {"levels": [0.0]}}}, "none takes no levels"),
+        ({"evaluate": {"noise": {"lvls": [0.1]}}}, r"unknown key.*'lvls'.*\[evaluate.noise\]"),
+        ({"envs": ["Ant-v5"], "evaluate": {"mass": {"levels": "authors"}}}, '"authors" on Ant'),
+        ({"risk": {"policy": "final"}}, r"\[risk\] needs episodes"),
+        ({"risk": {"episodes": -2}}, "risk.episodes must be a positive integer"),
+    ],
+)
+def test_profile_validation_errors_name_the_entry(changes, match):
+    with pytest.raises(ValueError, match=match):
+        parse_profile(tiny_profile(**changes))
+
+
+def test_load_profile_file_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="available: .*smoke"):
+        load_profile("no-such-profile")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("algos = [ppo]\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_profile(bad)
+    bad.write_text(toml_dumps(tiny_profile(algos=["ppo", "sac"])))
+    with pytest.raises(ValueError, match=r"bad.toml: unknown algorithm 'sac'"):
+        load_profile(bad)
+    assert cli_main(["sweep", "--profile", str(bad), "--results", str(tmp_path / "r")]) == 2
+    good = write_profile(tmp_path, tiny_profile())
+    args = ["sweep", "--profile", str(good), "--address", "x:1"]
+    assert cli_main(args) == 2  # --address is for Ray
+
+
+# -- sweeps ---------------------------------------------------------------------------------------
+def test_smoke_profile_end_to_end_local_then_everything_is_skipped(tmp_path):
+    prof = load_profile("smoke")
+    res = sweep("smoke", executor="local", results=tmp_path, progress=False)
+    assert res.ok, res.manifest
+    m = manifest(tmp_path)
+    assert m["counts"]["evaluated"] == len(prof.jobs()) and m["finished"]
+    assert [j["id"] for j in m["jobs"]] == [j.key for j in prof.jobs()]
+    t = tables(tmp_path)
+    for e in prof.evaluations:
+        rows = t[e.disturbance]
+        n_levels = len(e.levels_for("Hopper-v5") or [0.0])  # none: its single level 0
+        assert len(rows) == len(prof.jobs()) * n_levels, e.disturbance
+        assert set(rows["run_dir"]) == {j["run_dir"] for j in m["jobs"]}  # relative paths
+        assert (rows["episodes"] == e.episodes).all() and rows["ret_mean"].notna().all()
+    assert len(t["risk"]) == len(prof.jobs()) and t["risk"]["vfr_critic"].notna().all()
+    for j in prof.jobs():
+        run = j.run_dir(tmp_path)
+        assert (run / "done.json").exists()
+        assert len(read_progress(run / "progress.csv")) == 4  # 8000 / 2000
+
+    before, before_tables = mtimes(tmp_path), tables(tmp_path)
+    again = sweep("smoke", results=tmp_path, progress=False)
+    assert again.ok
+    assert all(j["ran"] == [] for j in manifest(tmp_path)["jobs"])
+    assert mtimes(tmp_path) == before  # nothing retrained or re-evaluated
+    for k, df in tables(tmp_path).items():
+        pd.testing.assert_frame_equal(df, before_tables[k])
+
+
+def test_interrupted_local_sweep_resumes_to_the_results_of_an_uninterrupted_ray_sweep(tmp_path):
+    path = write_profile(tmp_path, tiny_profile())
+    # Uninterrupted, with Ray on a local instance (2 CPUs).
+    full = sweep(path, executor="ray", jobs=2, results=tmp_path / "ray", progress=False)
+    assert full.ok, full.manifest
+    assert manifest(tmp_path / "ray")["counts"]["evaluated"] == 2
+
+    # Local, stopped after one epoch of every run (as if killed), then run again.
+    cut = tmp_path / "local"
+    first = sweep(path, results=cut, jobs=2, progress=False, stop_after_epochs=1)
+    assert first.ok
+    m = manifest(cut)
+    assert all(j["state"] == "pending" and j["epochs"] == 1 for j in m["jobs"])
+    run = cut / "runs" / "ppo" / "Hopper-v5" / "seed0"
+    assert (run / "checkpoint.safetensors").exists() and not (run / "done.json").exists()
+    assert not (cut / "eval" / "mass.csv").exists()  # only evaluated runs reach the tables
+
+    second = sweep(path, results=cut, jobs=2, progress=False)
+    assert second.ok
+    m = manifest(cut)
+    assert all(j["state"] == "evaluated" and j["resumed"] for j in m["jobs"])
+    assert all(j["ran"] == ["train", "eval"] for j in m["jobs"])
+
+    for j in parse_profile(tiny_profile()).jobs():
+        a, b = (
+            comparable_progress(read_progress(j.run_dir(r) / "progress.csv"))
+            for r in (tmp_path / "ray", cut)
+        )
+        assert a == b and len(a) == 3
+    ta, tb = tables(tmp_path / "ray"), tables(cut)
+    assert set(ta) == set(tb) == {"none", "mass", "noise", "fgsm", "critic", "mad", "risk"}
+    for k in ta:
+        pd.testing.assert_frame_equal(ta[k], tb[k], check_exact=True)
+
+
+def test_failed_and_killed_jobs_are_recorded_and_the_others_go_on(tmp_path, monkeypatch):
+    flag = tmp_path / "kill-once"
+    flag.write_text("")
+    monkeypatch.setenv(KILL_FLAG_VAR, str(flag))
+    prof = {
+        "name": "faults",
+        "algos": ["ppo"],
+        "envs": ["test_sweep:KillOnce-v0", "test_sweep:AlwaysNaN-v0", "toy_envs:PointTarget-v0"],
+        "seeds": [0],
+        "total_steps": 1000,  # 5 epochs; KillOnce dies in epoch 3, after 2 checkpoints
+        "overrides": {"steps_per_epoch": 200, "num_envs": 2, "checkpoint_every": 1, "hidden": [8]},
+        "evaluate": {"episodes": 2, "none": {}, "noise": {"levels": [0.0, 0.5]}},
+        "risk": {"episodes": 2},
+    }
+    path = write_profile(tmp_path, prof)
+    results = tmp_path / "res"
+    args = ["sweep", "--profile", str(path), "--results", str(results), "--jobs", "1"]
+    args.append("--no-progress")
+    assert cli_main(args) == 1  # some job failed
+    jobs = {j["env_id"]: j for j in manifest(results)["jobs"]}
+    killed, nan, point = (jobs[e] for e in prof["envs"])
+    assert killed["state"] == "failed" and "worker process died" in killed["error"]
+    assert nan["state"] == "failed" and "TrainingDiverged" in nan["error"]
+    assert point["state"] == "evaluated"
+    assert not flag.exists()
+    assert len(pd.read_csv(results / "eval" / "noise.csv")) == 2  # PointTarget's two levels
+
+    assert cli_main(args) == 1  # AlwaysNaN fails again; KillOnce resumes and finishes
+    jobs = {j["env_id"]: j for j in manifest(results)["jobs"]}
+    killed, nan, point = (jobs[e] for e in prof["envs"])
+    assert killed["state"] == "evaluated" and killed["resumed"] and killed["error"] is None
+    assert nan["state"] == "failed"
+    assert point["ran"] == []  # complete: skipped
+    noise = pd.read_csv(results / "eval" / "noise.csv")
+    assert sorted(set(noise["env_id"])) == sorted([prof["envs"][0], prof["envs"][2]])
+    assert len(pd.read_csv(results / "risk.csv")) == 2
