@@ -462,7 +462,7 @@ def evaluate_runs(
                     row["torso_mass"] = (
                         float(level) * original_torso_mass(envs[0])
                         if disturbance == "mass"
-                        else None
+                        else math.nan
                     )
                     row.update(_summary(batch.returns, batch.lengths, alpha))
                     row = {c: row.get(c) for c in COLUMNS}

@@ -1,0 +1,388 @@
+"""Robustness evaluation: mass scaling, observation noise and attacks, seeded batched episodes,
+resumable CSVs, VFR statistics, the error cases and the CLI."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import toy_envs  # noqa: F401  (registers the toy tasks)
+from paper_repro import evaluate as ev
+from paper_repro.attacks import critic_attack, fgsm, mad_attack, policy_kl, uniform_noise
+from paper_repro.cli import main as cli_main
+from paper_repro.envs import make_env
+from paper_repro.evaluate import (
+    COLUMNS,
+    RISK_COLUMNS,
+    evaluate_runs,
+    load_agent,
+    mc_horizon,
+    policy_risk_stats,
+    returns_to_go,
+)
+from paper_repro.nets import Critic, GaussianActor
+from paper_repro.perturb import (
+    TORSO_MASS_TODAY,
+    authors_protocol,
+    default_levels,
+    default_torso_mass,
+    gaussian_noise,
+    scale_body_mass,
+    scale_for_torso_mass,
+    torso_mass,
+    total_mass,
+)
+from paper_repro.train import train
+
+POINT = "toy_envs:PointTarget-v0"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def hopper_run(tmp_path_factory):
+    """A tiny Hopper policy (2 epochs): short episodes, cheap to evaluate."""
+    out = tmp_path_factory.mktemp("hopper")
+    train(
+        "ppo",
+        env_id="Hopper-v5",
+        seed=0,
+        total_steps=2000,
+        out=out,
+        overrides={"steps_per_epoch": 1000, "num_envs": 2, "max_ep_len": 200, "hidden": "16"},
+        progress_bar=False,
+    )
+    return str(out)
+
+
+@pytest.fixture(scope="module")
+def point_run(tmp_path_factory):
+    """PPO on PointTarget (8 epochs, ~7 s): steers x to 0 well enough for attacks to matter."""
+    out = tmp_path_factory.mktemp("point")
+    train(
+        "ppo",
+        env_id=POINT,
+        seed=0,
+        total_steps=1500 * 8,
+        out=out,
+        overrides={"steps_per_epoch": 1500, "num_envs": 3, "max_ep_len": 30},
+        progress_bar=False,
+    )
+    return str(out)
+
+
+# -- masses -----------------------------------------------------------------------------------
+def test_scale_body_mass_scales_everything_survives_reset_and_is_idempotent():
+    env = make_env("Hopper-v5")
+    model = env.unwrapped.model
+    env.reset(seed=0)
+    m0, i0, sub0 = model.body_mass.copy(), model.body_inertia.copy(), model.body_subtreemass.copy()
+    t0, tot0 = torso_mass(env), total_mass(env)
+    env.step(env.action_space.sample())
+    qpos = env.unwrapped.data.qpos.copy()
+
+    scale_body_mass(env, 1.7)
+    assert np.array_equal(env.unwrapped.data.qpos, qpos)  # mj_setConst's qpos0 is undone
+    for _ in range(2):  # the second call is a no-op (not 1.7^2), and reset keeps the change
+        assert torso_mass(env) == pytest.approx(1.7 * t0, rel=1e-12)
+        assert total_mass(env) == pytest.approx(1.7 * tot0, rel=1e-12)
+        np.testing.assert_allclose(model.body_inertia[1:], 1.7 * i0[1:], rtol=1e-12)
+        np.testing.assert_allclose(model.body_subtreemass, 1.7 * sub0, rtol=1e-12)  # mj_setConst
+        env.reset(seed=1)
+        assert torso_mass(env) == pytest.approx(1.7 * t0, rel=1e-12)
+        scale_body_mass(env, 1.7)
+    scale_body_mass(env, 0.5)
+    assert torso_mass(env) == pytest.approx(0.5 * t0, rel=1e-12)
+    scale_body_mass(env, 1.0)
+    assert np.array_equal(model.body_mass, m0) and np.array_equal(model.body_subtreemass, sub0)
+    env.close()
+
+
+def test_scale_body_mass_errors():
+    env = make_env("Hopper-v5")
+    for k in (0.0, -1.0, float("nan"), float("inf"), "heavy"):
+        with pytest.raises(ValueError, match="positive"):
+            scale_body_mass(env, k)
+    env.close()
+    point = gym.make(POINT)
+    with pytest.raises(ValueError, match="not a MuJoCo environment"):
+        scale_body_mass(point, 2.0)
+
+
+def test_torso_mass_tables_and_mapping():
+    for fam, m in TORSO_MASS_TODAY.items():
+        env = make_env(f"{fam}-v5")
+        assert torso_mass(env) == pytest.approx(m, abs=6e-4), fam
+        env.close()
+    assert default_torso_mass("Hopper-v5", "paper") == 3.53
+    assert default_torso_mass("HalfCheetah-v5", "paper") == 6.36
+    assert scale_for_torso_mass("Hopper-v5", 3.53, "paper") == pytest.approx(1.0)
+    assert scale_for_torso_mass("Swimmer-v5", 2 * 35.605) == pytest.approx(2.0)
+    with pytest.raises(ValueError):
+        scale_for_torso_mass("Hopper-v5", -1.0)
+    levels, episodes = authors_protocol("Walker2d-v5", "mass")
+    assert episodes == 5 and len(levels) == 100
+    np.testing.assert_allclose(levels * 3.53, np.linspace(1, 7, 100))
+    k = default_levels("mass", "Hopper-v5")
+    np.testing.assert_allclose(k * 3.53, np.linspace(1, 7, 13))
+    assert default_levels("noise", "Hopper-v5").max() == pytest.approx(0.4)
+    assert default_levels("fgsm", "Hopper-v5").max() == pytest.approx(0.2)
+
+
+# -- attacks ----------------------------------------------------------------------------------
+def _nets(obs_dim=11, act_dim=3, seed=0):
+    torch.manual_seed(seed)
+    return GaussianActor(obs_dim, act_dim, (64, 32), "tanh", -0.5), Critic(
+        obs_dim, (64, 32), "tanh"
+    )
+
+
+@pytest.mark.parametrize("eps", [0.0, 1e-3, 0.05, 0.2, 1.0])
+def test_attack_budgets(eps):
+    actor, critic = _nets()
+    gen = torch.Generator().manual_seed(1)
+    obs = torch.randn((64, 11), generator=gen, dtype=torch.float64) * 2
+    d = fgsm(actor, obs, eps) - obs
+    np.testing.assert_allclose(d.norm(dim=-1).numpy(), eps, rtol=1e-9, atol=1e-12)
+    for attacked in (
+        critic_attack(critic, obs, eps),
+        mad_attack(actor, obs, eps, generator=gen),
+        uniform_noise(obs, eps, torch.rand(obs.shape, generator=gen) * 2 - 1),
+    ):
+        assert attacked.shape == obs.shape and attacked.dtype == obs.dtype
+        assert float((attacked - obs).abs().max()) <= eps + 1e-6
+    if eps == 0:
+        assert torch.equal(critic_attack(critic, obs, 0.0), obs)
+        assert torch.equal(mad_attack(actor, obs, 0.0, generator=gen), obs)
+
+
+def test_fgsm_direction_lowers_action_norm():
+    actor, _ = _nets()
+    obs = torch.randn((64, 11), dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    before = actor.mu_net(obs.float()).norm(dim=-1)
+    after = actor.mu_net(fgsm(actor, obs, 0.01).float()).norm(dim=-1)
+    assert (after < before).float().mean() > 0.95
+
+
+def test_critic_and_mad_beat_uniform_noise_on_a_batch_of_states(hopper_run):
+    actor, critic, _ = load_agent(hopper_run)
+    env = make_env("Hopper-v5")
+    states = []
+    for s in range(64):
+        o, _ = env.reset(seed=s)
+        for _ in range(s % 7):
+            o, *_ = env.step(env.action_space.sample())
+        states.append(o)
+    env.close()
+    obs = torch.as_tensor(np.array(states))
+    eps = 0.05
+    rand = uniform_noise(
+        obs, eps, torch.rand(obs.shape, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    )
+    v = critic(obs.float())
+    v_crit, v_rand = critic(critic_attack(critic, obs, eps).float()), critic(rand.float())
+    assert (v_crit < v).all() and (v_crit < v_rand).all()
+    kl_mad = policy_kl(
+        actor, obs, mad_attack(actor, obs, eps, generator=torch.Generator().manual_seed(4))
+    )
+    kl_rand = policy_kl(actor, obs, rand)
+    assert (kl_mad > kl_rand).float().mean() > 0.95 and kl_mad.mean() > 3 * kl_rand.mean()
+
+
+def test_attack_input_errors():
+    actor, critic = _nets()
+    with pytest.raises(ValueError, match="eps"):
+        fgsm(actor, torch.zeros(2, 11), -0.1)
+    with pytest.raises(ValueError, match="shape"):
+        critic_attack(critic, torch.zeros(11), 0.1)
+    with pytest.raises(ValueError, match="steps"):
+        mad_attack(actor, torch.zeros(2, 11), 0.1, steps=0)
+
+
+def test_gaussian_noise_is_seeded_and_zero_at_eps_0():
+    obs = np.ones((3, 4))
+
+    def rngs():
+        return [np.random.default_rng(i) for i in range(3)]
+
+    assert np.array_equal(gaussian_noise(obs, 0.0, rngs()), obs)
+    a, b = gaussian_noise(obs, 0.3, rngs()), gaussian_noise(obs, 0.3, rngs())
+    assert np.array_equal(a, b) and not np.array_equal(a, obs)
+
+
+# -- evaluation -------------------------------------------------------------------------------
+STATS = ["ret_mean", "ret_std", "ret_min", "ret_max", "ret_cvar", "len_mean"]
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_unit_levels_reproduce_the_undisturbed_returns(hopper_run, deterministic):
+    kw = dict(episodes=4, deterministic=deterministic, progress=False, seed=3)
+    none = evaluate_runs([hopper_run], "none", **kw).iloc[0]
+    assert none["ret_std"] > 0  # the episodes differ (the comparison can fail)
+    for dist, levels in [
+        ("mass", [0.6, 1.0]),  # k = 1 at index 1: seeds do not depend on the level index
+        ("noise", [0.0]),
+        ("fgsm", [0.0]),
+        ("critic", [0.0]),
+        ("mad", [0.0]),
+        ("uniform", [0.0]),
+    ]:
+        df = evaluate_runs([hopper_run], dist, levels=levels, **kw)
+        row = df[df.level == (1.0 if dist == "mass" else 0.0)].iloc[0]
+        assert [row[c] for c in STATS] == [none[c] for c in STATS], dist
+    other = evaluate_runs([hopper_run], "none", **{**kw, "seed": 4}).iloc[0]
+    assert other["ret_mean"] != none["ret_mean"]
+
+
+def test_rows_and_columns(hopper_run, tmp_path):
+    out = tmp_path / "mass.csv"
+    df = evaluate_runs([hopper_run], "mass", levels=[0.5, 2.0], episodes=3, out=out, progress=False)
+    assert list(df.columns) == COLUMNS
+    on_disk = pd.read_csv(out)
+    assert list(on_disk.columns) == COLUMNS and len(on_disk) == 2
+    np.testing.assert_allclose(on_disk.torso_mass, [0.5 * 3.6652, 2.0 * 3.6652], rtol=1e-4)
+    assert (on_disk.algo == "ppo").all() and (on_disk.env_id == "Hopper-v5").all()
+    assert (on_disk.episodes == 3).all() and (on_disk.ret_min <= on_disk.ret_cvar).all()
+    assert (on_disk.ret_cvar <= on_disk.ret_mean).all()
+    noise = evaluate_runs([hopper_run], "noise", levels=[0.1], episodes=2, out=out, progress=False)
+    assert math.isnan(noise.torso_mass[0]) and len(pd.read_csv(out)) == 3
+
+
+def test_resume_does_not_redo_finished_rows(hopper_run, tmp_path, monkeypatch):
+    out = tmp_path / "noise.csv"
+    evaluate_runs([hopper_run], "noise", levels=[0.0, 0.1], episodes=2, out=out, progress=False)
+    first = out.read_text()
+    calls = []
+    real = ev.run_episodes
+
+    def counting(*args, **kwargs):
+        calls.append(args[4])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ev, "run_episodes", counting)
+    evaluate_runs([hopper_run], "noise", levels=[0.0, 0.1], episodes=2, out=out, progress=False)
+    assert calls == [] and out.read_text() == first
+    df = evaluate_runs(
+        [hopper_run], "noise", levels=[0.0, 0.1, 0.2], episodes=2, out=out, progress=False
+    )
+    assert calls == [0.2] and len(df) == 3
+    assert out.read_text().startswith(first)  # old rows kept byte for byte, the new one appended
+    evaluate_runs([hopper_run], "noise", levels=[0.1], episodes=3, out=out, progress=False)
+    assert calls == [0.2, 0.1]  # another episode count is another row
+
+
+def test_evaluation_errors(hopper_run, point_run, tmp_path):
+    with pytest.raises(ValueError, match="unknown disturbance"):
+        evaluate_runs([hopper_run], "wind", progress=False)
+    with pytest.raises(ValueError, match=">= 0"):
+        evaluate_runs([hopper_run], "fgsm", levels=[-0.1], progress=False)
+    with pytest.raises(ValueError, match="> 0"):
+        evaluate_runs([hopper_run], "mass", levels=[0.0], progress=False)
+    with pytest.raises(ValueError, match="not a run folder"):
+        evaluate_runs([tmp_path / "nowhere"], "none", progress=False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="not a run folder"):
+        evaluate_runs([tmp_path / "empty"], "none", progress=False)
+    with pytest.raises(ValueError, match="MuJoCo"):
+        evaluate_runs([point_run], "mass", levels=[1.0], progress=False)
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate_runs([hopper_run], "none", episodes=0, progress=False)
+    bad = tmp_path / "other.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="other columns"):
+        evaluate_runs([hopper_run], "none", episodes=1, out=bad, progress=False)
+
+
+def test_attacks_lower_the_return_more_than_uniform_noise(point_run):
+    # PointTarget: the policy must steer x to 0 (returns about -1 for this policy, -27 random).
+    # eps = 0.5 is a quarter of x's range [-2, 2]; 20 episodes with common random numbers.
+    rets = {
+        d: evaluate_runs([point_run], d, levels=[0.5], episodes=20, progress=False).ret_mean[0]
+        for d in ("none", "uniform", "critic", "mad")
+    }
+    drop = {d: rets["none"] - rets[d] for d in rets}
+    assert drop["critic"] > 2 * drop["uniform"] + 0.5, rets
+    assert drop["mad"] > 1.3 * drop["uniform"] + 0.2, rets
+
+
+def test_policy_risk_stats(point_run, tmp_path):
+    out = tmp_path / "risk.csv"
+    df = policy_risk_stats([point_run], episodes=6, seed=2, out=out, progress=False)
+    assert list(df.columns) == RISK_COLUMNS and list(pd.read_csv(out).columns) == RISK_COLUMNS
+    row = df.iloc[0]
+    none = evaluate_runs([point_run], "none", episodes=6, seed=2, progress=False).iloc[0]
+    assert row.ret_mean == none.ret_mean and row.ret_cvar == none.ret_cvar
+    assert row.vfr_critic > 0 and row.vfr_mc > 0 and math.isfinite(row.vfr_mc)
+
+
+def test_returns_to_go_and_horizon():
+    np.testing.assert_allclose(returns_to_go(np.array([1.0, 2.0, 3.0]), 0.5), [2.75, 3.5, 3.0])
+    assert mc_horizon(0.99, 1000) == 100
+    assert mc_horizon(0.999, 1000) == 500
+    assert mc_horizon(0.0, 1000) == 1
+
+
+# -- command line -----------------------------------------------------------------------------
+def test_cli_evaluate_and_risk(hopper_run, point_run, tmp_path, capsys):
+    out = tmp_path / "cli.csv"
+    args = [hopper_run, "--levels", "0.8", "1.0", "--episodes", "2", "--no-progress"]
+    assert cli_main(["evaluate", *args, "--disturbance", "mass", "--out", str(out)]) == 0
+    df = pd.read_csv(out)
+    assert list(df.columns) == COLUMNS and list(df.level) == [0.8, 1.0]
+    assert cli_main(["evaluate", *args, "--disturbance", "mad", "--out", str(out)]) == 0
+    assert len(pd.read_csv(out)) == 4
+    risk = tmp_path / "risk.csv"
+    assert (
+        cli_main(["risk", hopper_run, "--episodes", "2", "--out", str(risk), "--no-progress"]) == 0
+    )
+    assert list(pd.read_csv(risk).columns) == RISK_COLUMNS
+    capsys.readouterr()
+
+    def fails(argv, message):
+        assert cli_main(argv) == 2
+        assert message in capsys.readouterr().err
+
+    fails(
+        ["evaluate", hopper_run, "--disturbance", "wind", "--out", str(out)], "unknown disturbance"
+    )
+    fails(
+        ["evaluate", hopper_run, "--disturbance", "noise", "--levels", "-0.1", "--out", str(out)],
+        ">= 0",
+    )
+    fails(
+        ["evaluate", str(tmp_path), "--disturbance", "none", "--out", str(out)], "not a run folder"
+    )
+    fails(["risk", str(tmp_path), "--out", str(risk)], "not a run folder")
+    fails(
+        ["evaluate", point_run, "--disturbance", "mass", "--levels", "1", "--out", str(out)],
+        "MuJoCo",
+    )
+
+
+@pytest.mark.slow
+def test_attacks_on_a_balancing_inverted_pendulum(tmp_path):
+    # ~70 s: PPO at its defaults balances the pendulum after 60k steps. Measured here (eps 0.1,
+    # 10 deterministic episodes): uniform 1000, MAD ~600, FGSM ~50, critic 1000. The critic attack
+    # does *not* hurt this task: V is almost flat on the balancing states (reward 1 per step), and
+    # pushing the observation towards lower V makes the policy correct harder. Only MAD and FGSM
+    # are asserted.
+    train(
+        "ppo",
+        env_id="InvertedPendulum-v5",
+        seed=0,
+        total_steps=4000 * 15,
+        out=tmp_path,
+        progress_bar=False,
+    )
+    kw = dict(levels=[0.1], episodes=10, deterministic=True, progress=False)
+    rets = {d: evaluate_runs([tmp_path], d, **kw).ret_mean[0] for d in ("uniform", "mad", "fgsm")}
+    assert rets["mad"] < 0.9 * rets["uniform"] and rets["fgsm"] < 0.5 * rets["uniform"], rets
