@@ -57,8 +57,9 @@ def check_distribution(p: np.ndarray, name: str, axis: int = -1) -> np.ndarray:
     if np.any(bad):
         idx = np.argwhere(np.atleast_1d(bad))[0]
         worst = np.atleast_1d(sums)[tuple(idx)]
+        where = tuple(int(i) for i in idx)
         raise ValueError(
-            f"{name} must sum to 1 along axis {axis}; entry {tuple(int(i) for i in idx)} sums to {worst:.12g}"
+            f"{name} must sum to 1 along axis {axis}; entry {where} sums to {worst:.12g}"
         )
     return np.clip(arr, 0.0, None)
 

@@ -651,7 +651,8 @@ def check_theorem4(
     writes it), to show which reading the statement needs.
 
     Normalised form: the theorem is ``J_s - J_c <= c * alpha (M - J_s) / (1 - alpha)`` with
-    ``c = 1``; ``smallest_constant`` is the largest observed ``(J_s - J_c)(1-alpha)/(alpha(M - J_s))``.
+    ``c = 1``; ``smallest_constant`` is the largest observed
+    ``(J_s - J_c)(1 - alpha) / (alpha (M - J_s))``.
     """
     if tail_convention not in ("lower_mass_1_minus_alpha", "lower_mass_alpha"):
         raise ValueError(f"unknown tail_convention {tail_convention!r}")
@@ -779,7 +780,9 @@ def constrained_optimum(
     tail_convention: str = "lower_mass_1_minus_alpha",
 ) -> dict[str, Any]:
     """pi_s, pi_c (over stationary deterministic policies) and Theorem 4's right side for one
-    (MDP, alpha, beta); ``M`` is the largest feasible trajectory return. See :func:`check_theorem4`."""
+    (MDP, alpha, beta); ``M`` is the largest feasible trajectory return.
+
+    See :func:`check_theorem4` for ``tail_convention``."""
     level = alpha if tail_convention == "lower_mass_1_minus_alpha" else 1 - alpha
     dists = [
         tab.return_distribution(mdp, pi, horizon)
