@@ -31,24 +31,53 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _figures(args: argparse.Namespace) -> int:
-    from paper_repro.notebooks import run_all
+    """The README's main job: make sure the profile's results exist, then run the notebooks."""
+    from paper_repro.notebooks import notebook_paths, run_all
 
-    run_all(profile=args.profile, figures_dir=args.figures_dir, quick=args.quick, only=args.only)
+    paths = notebook_paths(args.only)
+    needs_results = any(not p.stem.startswith("theory") for p in paths)
+    results = args.results
+    if needs_results and not args.no_sweep:
+        from paper_repro.sweep import default_results_dir, sweep
+        from paper_repro.profiles import load_profile
+
+        profile = load_profile(args.profile)
+        results = results or default_results_dir(profile)
+        print(f"sweep of profile {profile.name!r} into {results} (complete runs are skipped)")
+        outcome = sweep(profile, jobs=args.jobs, results=results)
+        if outcome.failed:
+            print(
+                f"paper-repro figures: {len(outcome.failed)} sweep job(s) failed: "
+                f"{', '.join(outcome.failed)}",
+                file=sys.stderr,
+            )
+            return 1
+    run_all(
+        profile=args.profile,
+        figures_dir=args.figures_dir,
+        quick=args.quick,
+        only=args.only,
+        results_dir=results,
+    )
     return 0
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from paper_repro.sweep import sweep
 
-    result = sweep(
-        args.profile,
-        executor=args.executor,
-        jobs=args.jobs,
-        address=args.address,
-        results=args.results,
-        progress=not args.no_progress,
-        log=print if args.no_progress else None,
-    )
+    try:
+        result = sweep(
+            args.profile,
+            executor=args.executor,
+            jobs=args.jobs,
+            address=args.address,
+            results=args.results,
+            progress=not args.no_progress,
+            log=print if args.no_progress else None,
+        )
+    except RuntimeError as err:  # the results folder is in use by another sweep
+        print(f"paper-repro sweep: error: {err}", file=sys.stderr)
+        return 2
     if result.failed:
         print(
             f"paper-repro sweep: {len(result.failed)} job(s) failed: {', '.join(result.failed)}"
@@ -210,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--figures-dir", default="figures")
     f.add_argument("--quick", action="store_true", help="small parameters (seconds per notebook)")
     f.add_argument("--only", nargs="*", default=None, help="notebook names to run")
+    f.add_argument("--results", default=None, help="results folder (default results/<profile>)")
+    f.add_argument("--jobs", type=int, default=None, help="parallel sweep jobs (default: cores)")
+    f.add_argument("--no-sweep", action="store_true", help="use the results as they are")
     f.set_defaults(func=_figures)
 
     s = sub.add_parser(
