@@ -38,8 +38,8 @@ def _figures(args: argparse.Namespace) -> int:
     needs_results = any(not p.stem.startswith("theory") for p in paths)
     results = args.results
     if needs_results and not args.no_sweep:
-        from paper_repro.sweep import default_results_dir, sweep
         from paper_repro.profiles import load_profile
+        from paper_repro.sweep import default_results_dir, sweep
 
         profile = load_profile(args.profile)
         results = results or default_results_dir(profile)
