@@ -94,6 +94,7 @@ RISK_COLUMNS = [
     "vfr_mc",
 ]
 # Columns identifying a row for resume (a finished row with the same values is not redone).
+# alpha is part of the key because ret_cvar depends on it (another alpha is another row).
 KEY_COLUMNS = (
     "run_dir",
     "policy",
@@ -102,6 +103,7 @@ KEY_COLUMNS = (
     "episodes",
     "deterministic",
     "eval_seed",
+    "alpha",
 )
 ATTACK_STEPS = 10
 
@@ -323,6 +325,7 @@ def _row_key(row: dict) -> tuple:
         int(row["episodes"]),
         str(row["deterministic"]).lower() in ("true", "1"),
         int(row["eval_seed"]),
+        _level_key(row["alpha"]),
     )
 
 

@@ -278,6 +278,12 @@ def test_resume_does_not_redo_finished_rows(hopper_run, tmp_path, monkeypatch):
     assert out.read_text().startswith(first)  # old rows kept byte for byte, the new one appended
     evaluate_runs([hopper_run], "noise", levels=[0.1], episodes=3, out=out, progress=False)
     assert calls == [0.2, 0.1]  # another episode count is another row
+    evaluate_runs([hopper_run], "noise", levels=[0.1], episodes=3, out=out, progress=False)
+    evaluate_runs(
+        [hopper_run], "noise", levels=[0.1], episodes=3, alpha=0.8, out=out, progress=False
+    )
+    assert calls == [0.2, 0.1, 0.1]  # ret_cvar depends on alpha: another alpha is another row
+    assert len(pd.read_csv(out)) == 5
 
 
 def test_evaluation_errors(hopper_run, point_run, tmp_path):
