@@ -209,7 +209,7 @@ def _safe_name(env_id: str) -> str:
 def profile_path(name_or_path: str | Path) -> Path:
     """``smoke`` -> ``<repo>/profiles/smoke.toml``; an existing path or ``*.toml`` is taken as is."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or len(p.parts) > 1:
+    if p.suffix == ".toml" or p.is_file() or len(p.parts) > 1:
         return p
     return PROFILES_DIR / f"{name_or_path}.toml"
 

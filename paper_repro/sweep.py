@@ -7,11 +7,13 @@ retrained, an unfinished one is resumed from its checkpoint, an evaluated run is
     results/<profile>/
         manifest.json                     every job and its state, rewritten atomically
         runs/<algo>/<env>/seed<k>/        run folders (see paper_repro.train), each with
-            eval/<disturbance>.<policy>.csv   that run's evaluation tables (written by its job)
-            eval/risk.<policy>.csv            and risk statistics
+            eval/<disturbance>.<policy>.csv   that run's rows of the profile's grid (its job's)
+            eval/risk.<policy>.csv            its risk statistics
+            eval/cache/                       evaluate_runs' resumable tables (every row so far)
             eval/done.json                    the evaluation settings it was done with
         eval/<disturbance>.csv            every run's rows for one disturbance (merged)
         risk.csv                          every run's risk statistics (merged)
+        .sweep.lock                       held while a sweep runs (one sweep per folder at once)
 
 Each job is two tasks, ``train`` then ``eval``, run by :func:`run_task` in a worker: a process of
 a local pool (``executor="local"``) or a Ray task with one CPU (``executor="ray"``). Workers only
@@ -26,9 +28,12 @@ folder on a shared file system.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import io
 import multiprocessing
 import os
+import signal
+import threading
 import time
 import traceback
 from collections import deque
@@ -103,19 +108,16 @@ def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
 
     run_dir = Path(task["run_dir"])
     ev_dir = run_dir / "eval"
-    ev_dir.mkdir(parents=True, exist_ok=True)
-    # A per-run table made with other settings is removed: evaluate_runs would keep its rows.
-    specs_path = ev_dir / "specs.json"
-    old_specs = read_json(specs_path) if specs_path.exists() else {}
-    new_specs = {f["file"]: f["spec"] for f in task["files"]}
-    for name, spec in old_specs.items():
-        if new_specs.get(name) != spec:
-            (ev_dir / name).unlink(missing_ok=True)
-    write_json_atomic(specs_path, new_specs)
     for f in task["files"]:
         spec = f["spec"]
         if f["kind"] == "eval":
-            evaluate_runs(
+            # evaluate_runs keeps every finished row in its cache (resumable, and reused when
+            # the grid changes); the run's table holds exactly the rows the profile asks for.
+            # The cache is per alpha: ret_cvar depends on it, evaluate's row key does not.
+            cache = (
+                ev_dir / "cache" / f"{spec['disturbance']}.{spec['policy']}.a{spec['alpha']:g}.csv"
+            )
+            rows = evaluate_runs(
                 [run_dir],
                 spec["disturbance"],
                 levels=spec["levels"],
@@ -124,9 +126,10 @@ def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
                 policy=spec["policy"],
                 alpha=spec["alpha"],
                 seed=spec["seed"],
-                out=ev_dir / f["file"],
+                out=cache,
                 progress=False,
             )
+            write_text_atomic(ev_dir / f["file"], rows.to_csv(index=False))
         else:
             policy_risk_stats(
                 [run_dir],
@@ -170,6 +173,15 @@ class _LocalExecutor:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
+    def abort(self) -> None:
+        """Stop now (interrupted): end this pool's worker processes, by their pids."""
+        if self._pool is not None:
+            for proc in list(getattr(self._pool, "_processes", {}).values()):
+                with contextlib.suppress(Exception):
+                    proc.terminate()
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
@@ -194,21 +206,31 @@ class _RayExecutor:
                 "logging_level": "warning",
             }
             if address is None:
-                kwargs["num_cpus"] = workers or os.cpu_count() or 1
+                kwargs["num_cpus"] = workers or _cores()
             ray.init(address=address, **kwargs)
             self._started = True
         self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+        self._refs: list[Any] = []
 
     def submit(self, task: dict[str, Any]) -> cf.Future:
-        return self._remote.remote(task).future()
+        ref = self._remote.remote(task)
+        self._refs.append(ref)
+        return ref.future()
 
     def worker_died(self) -> None:
-        pass  # Ray restarts workers itself
+        pass  # Ray starts new workers itself
+
+    def abort(self) -> None:
+        for ref in self._refs:
+            with contextlib.suppress(Exception):
+                self._ray.cancel(ref, force=True)
+        self.close()
 
     def close(self) -> None:
         if self._started:
             self._ray.shutdown()
+            self._started = False
 
 
 # -- the sweep ------------------------------------------------------------------------------------
@@ -284,6 +306,49 @@ def _error_text(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
 
 
+@contextlib.contextmanager
+def _results_lock(results: Path):
+    """Hold ``results/.sweep.lock`` (released when the process ends, however it ends)."""
+    import fcntl
+
+    path = results / ".sweep.lock"
+    with open(path, "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            other = fh.read().strip() or "another process"
+            raise RuntimeError(
+                f"{results} is in use by another sweep ({other}); wait for it or use --results"
+            ) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}, since {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
+        fh.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def _sigterm_as_exit():
+    """SIGTERM raises SystemExit in the sweep process, so workers are stopped and the manifest
+    written on the way out (only possible from the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def _merge_tables(results: Path, profile: Profile, jobs: list[Job], states: dict[str, str]) -> None:
     """Concatenate the per-run tables of evaluated jobs into eval/<disturbance>.csv and risk.csv.
 
@@ -336,7 +401,7 @@ def sweep(
     Args:
         profile: a name (``profiles/<name>.toml``), a path, or a loaded :class:`Profile`.
         executor: ``"local"`` (worker processes here) or ``"ray"`` (Ray tasks, 1 CPU each).
-        jobs: tasks run at once (default: the number of cores; with Ray on a cluster, its CPUs).
+        jobs: tasks run at once (default: the cores of this machine; on a Ray cluster, its CPUs).
         address: Ray cluster address (``ray.init(address=...)``); None starts a local instance.
         results: the results folder (default ``results/<profile name>``).
         progress: show a progress bar over the tasks and a line per finished task.
@@ -355,6 +420,27 @@ def sweep(
         raise ValueError("address is for the ray executor (use --executor ray)")
     results = Path(results if results is not None else default_results_dir(prof)).resolve()
     results.mkdir(parents=True, exist_ok=True)
+    with _results_lock(results), _sigterm_as_exit():
+        return _run_sweep(prof, executor, jobs, address, results, progress, stop_after_epochs, log)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _run_sweep(
+    prof: Profile,
+    executor: str,
+    jobs: int | None,
+    address: str | None,
+    results: Path,
+    progress: bool,
+    stop_after_epochs: int | None,
+    log: Callable[[str], None] | None,
+) -> SweepResult:
     all_jobs = prof.jobs()
     fingerprint = prof.eval_fingerprint()
     needs_eval = bool(prof.evaluations) or prof.risk is not None
@@ -437,7 +523,7 @@ def sweep(
             if executor == "ray":
                 ex = _RayExecutor(address, jobs)
             else:
-                ex = _LocalExecutor(jobs or os.cpu_count() or 1)
+                ex = _LocalExecutor(jobs or _cores())
         while train_queue or eval_queue or running:
             # Evaluations first: finished jobs reach the merged tables early.
             while ex is not None and len(running) < ex.workers and (eval_queue or train_queue):
@@ -455,9 +541,7 @@ def sweep(
                 e["ran"].append(stage)
                 try:
                     out = fut.result()
-                except BaseException as err:  # noqa: BLE001 - recorded, the others go on
-                    if isinstance(err, KeyboardInterrupt):
-                        raise
+                except Exception as err:  # recorded; the other jobs go on
                     broken |= isinstance(err, cf.process.BrokenProcessPool)
                     e["state"] = "failed"
                     e["error"] = _error_text(err)
@@ -490,16 +574,23 @@ def sweep(
                 if bar is not None:
                     bar.update(1)
             save_manifest()
+            if bar is not None:
+                c = manifest["counts"]
+                bar.set_postfix_str(f"{c['evaluated']} done, {c['failed']} failed", refresh=False)
             if broken and ex is not None:
                 # The pool is unusable; its other running tasks fail the same way (reported on
                 # the next wait). New tasks go to a fresh pool.
                 ex.worker_died()
             _merge_tables(results, prof, all_jobs, states)
     except BaseException:
-        # Interrupted (Ctrl-C) or a bug in the sweep itself: record where things stand.
-        for key, stage in running.values():
-            entries[key].setdefault("interrupted", stage)
+        # Interrupted (Ctrl-C, SIGTERM) or a bug in the sweep itself: stop the workers and
+        # record where things stand; the next sweep resumes from the checkpoints.
+        if ex is not None:
+            ex.abort()
+            ex = None
+        manifest["interrupted"] = time.strftime("%Y-%m-%dT%H:%M:%S")
         save_manifest()
+        say(f"sweep {prof.name}: interrupted; run it again to resume (manifest {manifest_path})")
         raise
     finally:
         if bar is not None:

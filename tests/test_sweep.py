@@ -237,6 +237,21 @@ def test_load_profile_file_errors(tmp_path):
     assert cli_main(args) == 2  # --address is for Ray
 
 
+def test_one_sweep_per_results_folder_at_a_time(tmp_path, capsys):
+    import fcntl
+
+    path = write_profile(tmp_path, tiny_profile())
+    results = tmp_path / "res"
+    results.mkdir()
+    with open(results / ".sweep.lock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(RuntimeError, match="in use by another sweep"):
+            sweep(path, results=results, progress=False)
+        assert cli_main(["sweep", "--profile", str(path), "--results", str(results)]) == 2
+    assert "in use by another sweep" in capsys.readouterr().err
+    assert not (results / "manifest.json").exists()
+
+
 # -- sweeps ---------------------------------------------------------------------------------------
 def test_smoke_profile_end_to_end_local_then_everything_is_skipped(tmp_path):
     prof = load_profile("smoke")
