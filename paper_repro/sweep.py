@@ -113,10 +113,7 @@ def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
         if f["kind"] == "eval":
             # evaluate_runs keeps every finished row in its cache (resumable, and reused when
             # the grid changes); the run's table holds exactly the rows the profile asks for.
-            # The cache is per alpha: ret_cvar depends on it, evaluate's row key does not.
-            cache = (
-                ev_dir / "cache" / f"{spec['disturbance']}.{spec['policy']}.a{spec['alpha']:g}.csv"
-            )
+            cache = ev_dir / "cache" / f"{spec['disturbance']}.{spec['policy']}.csv"
             rows = evaluate_runs(
                 [run_dir],
                 spec["disturbance"],

@@ -353,3 +353,17 @@ def test_failed_and_killed_jobs_are_recorded_and_the_others_go_on(tmp_path, monk
     noise = pd.read_csv(results / "eval" / "noise.csv")
     assert sorted(set(noise["env_id"])) == sorted([prof["envs"][0], prof["envs"][2]])
     assert len(pd.read_csv(results / "risk.csv")) == 2
+
+    # A new evaluation grid: nothing is retrained, only evaluated again (cached rows reused).
+    prof["evaluate"]["noise"]["levels"] = [0.0, 0.25, 0.5]
+    write_profile(tmp_path, prof)
+    point_run = results / point["run_dir"] / "policy_final.safetensors"
+    before = point_run.stat().st_mtime_ns
+    assert cli_main(args) == 1
+    point = {j["env_id"]: j for j in manifest(results)["jobs"]}[prof["envs"][2]]
+    assert point["ran"] == ["eval"] and point["state"] == "evaluated"
+    assert point_run.stat().st_mtime_ns == before
+    noise = pd.read_csv(results / "eval" / "noise.csv")
+    assert noise.groupby("env_id")["level"].apply(list).to_dict() == {
+        e: [0.0, 0.25, 0.5] for e in (prof["envs"][0], prof["envs"][2])
+    }
