@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from paper_repro.envs import EnvBatch
-from paper_repro.nets import Critic, GaussianActor
+from paper_repro.nets import Critic, FrozenGaussianPolicy, GaussianActor
 
 
 @dataclass
@@ -76,9 +76,13 @@ class Rollout:
 
 
 def collect_rollout(
-    actor: GaussianActor, envs: EnvBatch, steps_per_env: int, generator: torch.Generator
+    actor: GaussianActor, envs: EnvBatch, steps_per_env: int, rng: np.random.Generator
 ) -> Rollout:
-    """Run the current policy for ``steps_per_env`` steps in every copy (resetting them first)."""
+    """Run the current policy for ``steps_per_env`` steps in every copy (resetting them first).
+
+    Actions are sampled with ``rng`` from a numpy copy of the actor (FrozenGaussianPolicy).
+    """
+    policy = FrozenGaussianPolicy(actor)
     num_envs, obs_dim, act_dim = envs.num_envs, envs.spec.obs_dim, envs.spec.act_dim
     shape = (num_envs, steps_per_env)
     obs_buf = np.empty((*shape, obs_dim))
@@ -96,7 +100,7 @@ def collect_rollout(
     ep_start = np.zeros(num_envs, dtype=np.int64)
 
     for t in range(steps_per_env):
-        act, logp = actor.act(obs, generator)
+        act, logp = policy.act(obs, rng)
         next_obs, rew, term, trunc = envs.step(act)
         obs_buf[:, t], act_buf[:, t], logp_buf[:, t], rew_buf[:, t] = obs, act, logp, rew
         so_far_buf[:, t] = ep_ret

@@ -324,7 +324,7 @@ def train(
         cfg.env_id, cfg.num_envs, cfg.seed, cfg.max_ep_len, cfg.env_backend, cfg.physics_threads
     )
     algorithm = build_algorithm(cfg, envs.spec)
-    generator = torch.Generator().manual_seed(cfg.seed)
+    generator = np.random.Generator(np.random.PCG64(cfg.seed))  # action noise of the rollouts
     alpha = getattr(cfg, "alpha", 0.9)
     rows: list[dict[str, Any]] = []
     start_epoch, best_ret, elapsed_before = 0, -math.inf, 0.0
@@ -370,14 +370,20 @@ def train(
                     "training stopped. The last good checkpoint is kept in the run folder."
                 )
             before = {k: v.detach().clone() for k, v in policy_tensors(algorithm).items()}
-            stats, batch = algorithm.update_policy(rollout)
+            batch = algorithm.prepare(rollout)
+            # The critic fit needs only this batch: it runs beside the policy step and the next
+            # rollout, which read only the actor (same numbers as running them in sequence).
+            pending_fit = fit_pool.submit(algorithm.fit_value, batch) if fit_pool else None
+            stats = algorithm.update_policy(rollout, batch)
             last = epoch == cfg.epochs - 1
             # The random state at the end of epoch k, before epoch k+1's rollout may start.
-            rng_snapshot = (generator.get_state(), envs.rng_states())
+            rng_snapshot = (generator.bit_generator.state, envs.rng_states())
             next_rollout = None
-            if fit_pool is not None and not last:
-                pending_fit = fit_pool.submit(algorithm.fit_value, batch)
-                next_rollout = collect_rollout(algorithm.actor, envs, cfg.steps_per_env, generator)
+            if pending_fit is not None:
+                if not last:
+                    next_rollout = collect_rollout(
+                        algorithm.actor, envs, cfg.steps_per_env, generator
+                    )
                 stats.update(pending_fit.result())
             else:
                 stats.update(algorithm.fit_value(batch))
@@ -440,7 +446,7 @@ def train(
 def _save_checkpoint(
     out: Path,
     algo: Algorithm,
-    rng_snapshot: tuple[torch.Tensor, list[dict]],
+    rng_snapshot: tuple[dict, list[dict]],
     epoch: int,
     best_ret: float,
     elapsed: float,
@@ -454,6 +460,7 @@ def _save_checkpoint(
         "best_ret": best_ret,
         "elapsed": elapsed,
         "env_rng": env_rng,
+        "action_rng": generator_state,
         "extra": copy.deepcopy(algo.extra_state()),
         "optimizers": {},
     }
@@ -461,13 +468,12 @@ def _save_checkpoint(
         t, s = _optimizer_tensors(name, opt)
         tensors.update(t)
         scalars["optimizers"][name] = s
-    tensors["rng.torch_generator"] = generator_state
     meta = {"state": json.dumps(scalars)}
     atomic_write(out / CHECKPOINT, lambda p: save_file(tensors, str(p), metadata=meta))
 
 
 def _load_checkpoint(
-    out: Path, algo: Algorithm, gen: torch.Generator, envs: EnvBatch
+    out: Path, algo: Algorithm, gen: np.random.Generator, envs: EnvBatch
 ) -> tuple[int, float, float]:
     from safetensors import safe_open
 
@@ -477,7 +483,7 @@ def _load_checkpoint(
     load_actor_critic(tensors, algo)
     for name, opt in algo.optimizers.items():
         _load_optimizer(name, opt, tensors, scalars["optimizers"][name])
-    gen.set_state(tensors["rng.torch_generator"])
+    gen.bit_generator.state = scalars["action_rng"]
     envs.reset_all()  # seeds the copies once, then their random states are overwritten
     envs.set_rng_states(scalars["env_rng"])
     algo.load_extra_state(scalars["extra"])

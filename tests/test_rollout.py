@@ -66,7 +66,7 @@ def test_rollout_bookkeeping_on_hopper():
     torch.manual_seed(0)
     actor = GaussianActor(envs.spec.obs_dim, envs.spec.act_dim, (16,), "tanh", -0.5)
     critic = Critic(envs.spec.obs_dim, (16,), "tanh")
-    ro = collect_rollout(actor, envs, 120, torch.Generator().manual_seed(0))
+    ro = collect_rollout(actor, envs, 120, np.random.default_rng(0))
     evaluate_values(ro, critic)
     assert ro.obs.shape == (3, 120, envs.spec.obs_dim) and ro.steps == 360
     # Every step belongs to exactly one path; paths tile each copy's steps without gaps.
@@ -97,7 +97,7 @@ def test_same_seed_same_rollout():
         envs = EnvBatch("Hopper-v5", num_envs=2, seed=3, max_episode_steps=40)
         torch.manual_seed(0)
         actor = GaussianActor(envs.spec.obs_dim, envs.spec.act_dim, (8,), "tanh", -0.5)
-        ro = collect_rollout(actor, envs, 60, torch.Generator().manual_seed(7))
+        ro = collect_rollout(actor, envs, 60, np.random.default_rng(7))
         envs.close()
         return ro
 

@@ -48,7 +48,12 @@ class Algorithm:
             self.cfg.lam,
         )
 
+    def begin_epoch(self, rollout: Rollout) -> None:
+        """Hook before the advantages are computed (cppo-code's lambda step)."""
+
     def prepare(self, rollout: Rollout) -> TrainBatch:
+        """V(s_t) with the critic fitted last epoch, advantages and value targets, as a batch."""
+        self.begin_epoch(rollout)
         evaluate_values(rollout, self.critic)
         adv, ret = self.advantages(rollout)
         return make_train_batch(rollout, adv, ret)
@@ -74,13 +79,18 @@ class Algorithm:
         return kl, ent
 
     # -- the part that differs --------------------------------------------------------------------
-    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
-        """Advantages and the policy step; returns (stats, the batch for the critic fit)."""
+    def update_policy(self, rollout: Rollout, batch: TrainBatch) -> dict[str, float]:
+        """The policy step on a prepared batch; returns its statistics.
+
+        It reads only the actor and the batch, so the critic fit on the same batch may run at the
+        same time (the trainer does that; see ``pipeline_value_fit``).
+        """
         raise NotImplementedError
 
     def update(self, rollout: Rollout) -> dict[str, float]:
-        """One epoch's update: the policy step, then the critic fit (Appendix A order)."""
-        stats, batch = self.update_policy(rollout)
+        """One epoch's update: advantages, the policy step, then the critic fit (Appendix A)."""
+        batch = self.prepare(rollout)
+        stats = self.update_policy(rollout, batch)
         return {**stats, **self.fit_value(batch)}
 
     # -- checkpoint state (tensors go to safetensors, the rest to JSON) ----------------------------

@@ -36,7 +36,7 @@ class CVaRPenaltyMixin:
     def extra_policy_loss(self, logp: torch.Tensor, rollout: Rollout) -> torch.Tensor:
         return self.cvar.penalty_loss(logp, self._step_weights, self._num_traj)
 
-    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
+    def update_policy(self, rollout: Rollout, batch: TrainBatch) -> dict[str, float]:
         returns = rollout.complete_returns()
         self.cvar.begin_epoch(returns)
         weights = self.cvar.trajectory_weights(returns)
@@ -44,9 +44,9 @@ class CVaRPenaltyMixin:
         self._step_weights = torch.as_tensor(steps.reshape(-1), dtype=torch.float32)
         self._num_traj = len(returns)
         before = self.cvar.stats()  # eta, lambda, beta used by this epoch's policy step
-        stats, batch = super().update_policy(rollout)  # type: ignore[misc]
+        stats = super().update_policy(rollout, batch)  # type: ignore[misc]
         extra = self.cvar.end_epoch(returns)
-        return {**stats, **before, **extra, "penalised_traj": int((weights > 0).sum())}, batch
+        return {**stats, **before, **extra, "penalised_traj": int((weights > 0).sum())}
 
     def extra_state(self) -> dict[str, Any]:
         return {"cvar": self.cvar.state_dict()}

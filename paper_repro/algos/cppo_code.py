@@ -64,13 +64,17 @@ class CPPOCode(PPO):
         self._penalised = float((u != 0).mean())
         return adv - u, ret
 
-    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
-        self.lam += self.cfg.lam_lr * (self.cfg.beta - self.nu)
+    def begin_epoch(self, rollout: Rollout) -> None:
+        self.lam += self.cfg.lam_lr * (
+            self.cfg.beta - self.nu
+        )  # start of epoch, before the penalty
+
+    def update_policy(self, rollout: Rollout, batch: TrainBatch) -> dict[str, float]:
         nu_used, lam_used = self.nu, self.lam
-        stats, batch = super().update_policy(rollout)
+        stats = super().update_policy(rollout, batch)
         self.nu = self.cfg.nu_delay * self._est_mean
         stats.update(eta=nu_used, lam=lam_used, beta=self.cfg.beta, penalised_frac=self._penalised)
-        return stats, batch
+        return stats
 
     def extra_state(self) -> dict[str, Any]:
         return {"nu": self.nu, "lam": self.lam}

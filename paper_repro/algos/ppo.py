@@ -34,8 +34,7 @@ class PPO(Algorithm):
         approx_kl = (batch.logp_old - logp).mean()
         return loss_clip + self.extra_policy_loss(logp, rollout), loss_clip, approx_kl
 
-    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
-        batch = self.prepare(rollout)
+    def update_policy(self, rollout: Rollout, batch: TrainBatch) -> dict[str, float]:
         losses, clip_losses = [], []
         iters = 0
         for _ in range(self.cfg.train_pi_iters):
@@ -56,4 +55,4 @@ class PPO(Algorithm):
             "entropy": ent,
             "pi_iters": iters,
         }
-        return stats, batch
+        return stats

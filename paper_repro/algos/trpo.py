@@ -50,8 +50,7 @@ class TRPO(Algorithm):
     def _mean_kl(self, batch: TrainBatch, old) -> torch.Tensor:
         return kl_divergence(old, self.actor.distribution(batch.obs)).sum(-1).mean()
 
-    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
-        batch = self.prepare(rollout)
+    def update_policy(self, rollout: Rollout, batch: TrainBatch) -> dict[str, float]:
         params = list(self.actor.parameters())
         with torch.no_grad():
             d = self.actor.distribution(batch.obs)
@@ -89,4 +88,4 @@ class TRPO(Algorithm):
             "pi_iters": accepted_at + 1,
             "backtrack": accepted_at,
         }
-        return stats, batch
+        return stats

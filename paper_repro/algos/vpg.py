@@ -27,8 +27,7 @@ class VPG(Algorithm):
     def extra_policy_loss(self, logp: torch.Tensor, rollout: Rollout) -> torch.Tensor | float:
         return 0.0
 
-    def update_policy(self, rollout: Rollout) -> tuple[dict[str, float], TrainBatch]:
-        batch = self.prepare(rollout)
+    def update_policy(self, rollout: Rollout, batch: TrainBatch) -> dict[str, float]:
         self.pi_optim.zero_grad()
         loss, loss_pg = self.policy_loss(batch, rollout)
         loss.backward()
@@ -41,4 +40,4 @@ class VPG(Algorithm):
             "entropy": ent,
             "pi_iters": 1,
         }
-        return stats, batch
+        return stats
