@@ -1,0 +1,568 @@
+"""paper_repro.analysis: statistics against independent computations, loaders on a synthetic
+results folder written here, and every experiment notebook run on that folder."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from paper_repro import analysis as A
+
+# -- a synthetic results folder -------------------------------------------------------------------
+EVAL_COLUMNS = [
+    "run_dir",
+    "algo",
+    "env_id",
+    "seed",
+    "policy",
+    "disturbance",
+    "level",
+    "torso_mass",
+    "episodes",
+    "deterministic",
+    "eval_seed",
+    "alpha",
+    "ret_mean",
+    "ret_std",
+    "ret_min",
+    "ret_max",
+    "ret_cvar",
+    "len_mean",
+]
+GRIDS = {
+    "mass": [0.5, 1.0, 2.0],
+    "noise": [0.0, 0.1, 0.2],
+    "fgsm": [0.0, 0.1],
+    "critic": [0.0, 0.05],
+    "mad": [0.0, 0.05],
+}
+# Returns of the synthetic runs: base[algo][env] + 10 * seed; the disturbance costs
+# sensitivity[algo] * size * base (size: |log2 k| for mass, eps / 0.1 otherwise).
+BASE = {
+    "vpg": {"Hopper-v5": 300.0, "Swimmer-v5": 30.0},
+    "ppo": {"Hopper-v5": 1000.0, "Swimmer-v5": 100.0},
+    "cppo": {"Hopper-v5": 1200.0, "Swimmer-v5": 150.0},
+}
+SENSITIVITY = {"vpg": 0.05, "ppo": 0.3, "cppo": 0.1}
+
+
+def synthetic_return(algo: str, env: str, seed: int, disturbance: str, level: float) -> float:
+    size = abs(math.log2(level)) if disturbance == "mass" else level / 0.1
+    if disturbance == "none":
+        size = 0.0
+    base = BASE[algo][env] + 10.0 * seed
+    return base * (1.0 - SENSITIVITY[algo] * size)
+
+
+def write_synthetic_results(
+    root: Path,
+    algos=("vpg", "ppo", "cppo"),
+    envs=("Hopper-v5", "Swimmer-v5"),
+    seeds=(0, 1, 2),
+    epochs: int = 10,
+    steps_per_epoch: int = 100,
+    unfinished: tuple[str, str, int] | None = ("ppo", "Swimmer-v5", 9),
+) -> Path:
+    """A results folder as the sweep writes it, with made-up numbers (see BASE, SENSITIVITY).
+
+    Training returns rise linearly, ``ret(epoch) = base * (epoch + 1) / epochs`` (epoch 0 has no
+    complete episode: an empty cell); ``unfinished`` is a run folder without done.json.
+    """
+    root = Path(root)
+    eval_rows = {d: [] for d in ["none", *GRIDS]}
+    risk_rows = []
+    jobs = []
+    todo = [(a, e, s) for e in envs for s in seeds for a in algos]
+    if unfinished is not None:
+        todo.append(unfinished)
+    for algo, env, seed in todo:
+        rel = f"runs/{algo}/{env}/seed{seed}"
+        rd = root / rel
+        rd.mkdir(parents=True)
+        (rd / "config.json").write_text(
+            json.dumps(
+                {
+                    "algo": algo,
+                    "env_id": env,
+                    "seed": seed,
+                    "steps_per_epoch": steps_per_epoch,
+                    "total_steps": epochs * steps_per_epoch,
+                    "gamma": 0.99,
+                }
+            )
+        )
+        base = BASE[algo][env] + 10.0 * seed
+        n_ep = epochs if (algo, env, seed) != unfinished else epochs // 2
+        lines = ["epoch,total_steps,ret_mean,ret_std,n_episodes"]
+        for ep in range(n_ep):
+            ret = "" if ep == 0 else f"{base * (ep + 1) / epochs!r}"
+            lines.append(f"{ep},{(ep + 1) * steps_per_epoch},{ret},1.0,{0 if ep == 0 else 3}")
+        (rd / "progress.csv").write_text("\n".join(lines) + "\n")
+        if (algo, env, seed) == unfinished:
+            continue
+        (rd / "done.json").write_text(
+            json.dumps({"best_ret_mean": base, "epochs": epochs, "total_steps": epochs * 100})
+        )
+        jobs.append({"id": f"{algo}/{env}/seed{seed}", "state": "evaluated"})
+        for d, levels in [("none", [0.0]), *GRIDS.items()]:
+            for lv in levels:
+                r = synthetic_return(algo, env, seed, d, lv)
+                eval_rows[d].append(
+                    {
+                        "run_dir": rel,
+                        "algo": algo,
+                        "env_id": env,
+                        "seed": seed,
+                        "policy": "final",
+                        "disturbance": d,
+                        "level": lv,
+                        "torso_mass": 3.6652 * lv if d == "mass" else np.nan,
+                        "episodes": 2,
+                        "deterministic": False,
+                        "eval_seed": 0,
+                        "alpha": 0.9,
+                        "ret_mean": r,
+                        "ret_std": 1.0,
+                        "ret_min": r - 1,
+                        "ret_max": r + 1,
+                        "ret_cvar": r - 1,
+                        "len_mean": 100.0,
+                    }
+                )
+        risk_rows.append(
+            {
+                "run_dir": rel,
+                "algo": algo,
+                "env_id": env,
+                "seed": seed,
+                "policy": "final",
+                "episodes": 3,
+                "ret_mean": base,
+                "ret_cvar": base * 0.8,
+                "vfr_critic": base * SENSITIVITY[algo] / 10,
+                "vfr_mc": base * SENSITIVITY[algo] / 5 + seed,
+            }
+        )
+    (root / "eval").mkdir()
+    for d, rows in eval_rows.items():
+        pd.DataFrame(rows, columns=EVAL_COLUMNS).to_csv(root / "eval" / f"{d}.csv", index=False)
+    pd.DataFrame(risk_rows).to_csv(root / "risk.csv", index=False)
+    (root / "manifest.json").write_text(json.dumps({"profile": "synthetic", "jobs": jobs}))
+    return root
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    return write_synthetic_results(tmp_path_factory.mktemp("results") / "synthetic")
+
+
+# -- IQM ------------------------------------------------------------------------------------------
+def test_iqm_of_known_arrays():
+    assert A.iqm([1, 2, 3, 4, 5, 6, 7, 8]) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    assert A.iqm([8, 1, 7, 2, 6, 3, 5, 4]) == pytest.approx(4.5)  # order does not matter
+    assert A.iqm([0, 0, 0, 0, 100]) == 0.0  # floor(5/4) = 1 cut at each end
+    assert A.iqm([1, 2, 3]) == pytest.approx(2.0)  # n < 4: the plain mean
+    assert A.iqm([5.0]) == 5.0
+    assert A.iqm([-100, 1, 2, 1000]) == pytest.approx(1.5)
+
+
+def test_iqm_matches_scipy_trim_mean():
+    rng = np.random.default_rng(1)
+    for n in range(1, 23):
+        x = rng.standard_cauchy(n)
+        assert A.iqm(x) == pytest.approx(stats.trim_mean(x, 0.25), rel=1e-12, abs=1e-12)
+    m = rng.normal(size=(7, 13))
+    np.testing.assert_allclose(A.iqm(m, axis=1), stats.trim_mean(m, 0.25, axis=1))
+    np.testing.assert_allclose(A.iqm(m, axis=0), stats.trim_mean(m, 0.25, axis=0))
+
+
+def test_iqm_rejects_empty_and_nan():
+    with pytest.raises(ValueError, match="empty"):
+        A.iqm([])
+    with pytest.raises(ValueError, match="NaN"):
+        A.iqm([1.0, np.nan])
+
+
+# -- bootstrap ------------------------------------------------------------------------------------
+def test_bootstrap_interval_covers_the_centre_about_95_percent():
+    """IQM of N(mu, 1) samples of 30: the percentile interval covers mu ~95 % of the time."""
+    rng = np.random.default_rng(0)
+    mu, trials, hits = 3.0, 300, 0
+    for t in range(trials):
+        x = rng.normal(mu, 1.0, size=30)
+        iv = A.iqm_ci(x, n_boot=1000, seed=t)
+        assert iv.lo <= iv.point <= iv.hi
+        hits += iv.lo <= mu <= iv.hi
+    assert 0.88 <= hits / trials <= 0.99
+
+
+def test_bootstrap_is_stratified_and_reproducible():
+    # Resampling within strata keeps their sizes, so the pooled mean of a 0/1 split is constant
+    # (an unstratified bootstrap would vary it).
+    iv = A.iqm_ci({"a": np.zeros(3), "b": np.ones(5)}, n_boot=500)
+    assert iv.sizes == (3, 5) and iv.n_min == 3
+    assert iv.lo == iv.hi == pytest.approx(A.iqm(np.r_[np.zeros(3), np.ones(5)]))
+    x = np.arange(10.0)
+    assert A.iqm_ci(x, seed=3) == A.iqm_ci(x, seed=3)
+    assert A.iqm_ci(x, seed=3) != A.iqm_ci(x, seed=4)
+
+
+def test_bootstrap_percentiles_match_a_direct_computation():
+    x = np.array([1.0, 4.0, 2.0, 8.0, 5.0, 7.0])
+    iv = A.stratified_bootstrap([x], lambda p: p[0].mean(axis=1), n_boot=2000, seed=5)
+    rng = np.random.default_rng(5)
+    reps = np.array([x[i].mean() for i in rng.integers(0, x.size, size=(2000, x.size))])
+    assert iv.point == pytest.approx(x.mean())
+    assert (iv.lo, iv.hi) == pytest.approx(tuple(np.quantile(reps, [0.025, 0.975])))
+
+
+def test_bootstrap_errors():
+    with pytest.raises(ValueError, match="empty"):
+        A.iqm_ci({"a": [1.0], "b": []})
+    with pytest.raises(ValueError, match="NaN"):
+        A.iqm_ci([1.0, np.inf])
+    with pytest.raises(ValueError, match="ci"):
+        A.stratified_bootstrap([np.ones(3)], lambda p: p[0].mean(axis=1), ci=1.5)
+
+
+# -- probability of improvement -------------------------------------------------------------------
+def test_probability_of_improvement_on_constructed_samples():
+    assert A.probability_of_improvement([5, 6, 7], [1, 2]) == 1.0
+    assert A.probability_of_improvement([1, 2], [5, 6, 7]) == 0.0
+    assert A.probability_of_improvement([3, 3], [3, 3, 3]) == 0.5  # ties count 1/2
+    assert A.probability_of_improvement([1, 3], [2]) == 0.5
+    assert A.probability_of_improvement([1, 2, 3], [2]) == pytest.approx(0.5)  # 0 + 1/2 + 1
+    assert A.probability_of_improvement([4, 1], [2, 3]) == pytest.approx(0.5)
+    # Over tasks: the mean of the per-task probabilities.
+    p = A.probability_of_improvement({"a": [2, 3], "b": [0]}, {"a": [1], "b": [5]})
+    assert p == pytest.approx(0.5)
+
+
+def test_probability_of_improvement_is_mann_whitney_u():
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        x = rng.integers(0, 6, size=rng.integers(1, 9)).astype(float)  # ties on purpose
+        y = rng.integers(0, 6, size=rng.integers(1, 9)).astype(float)
+        u = stats.mannwhitneyu(x, y, alternative="two-sided").statistic
+        assert A.probability_of_improvement(x, y) == pytest.approx(u / (x.size * y.size))
+        assert A.probability_of_improvement(x, y) + A.probability_of_improvement(
+            y, x
+        ) == pytest.approx(1.0)
+
+
+def test_probability_of_improvement_interval():
+    iv = A.probability_of_improvement_ci([5, 6, 7], [1, 2], n_boot=300)
+    assert (iv.point, iv.lo, iv.hi) == (1.0, 1.0, 1.0)
+    assert iv.sizes == (3, 2)
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(1.0, 1.0, 40), rng.normal(0.0, 1.0, 40)
+    iv = A.probability_of_improvement_ci(x, y, n_boot=2000)
+    assert 0.5 < iv.lo < iv.point < iv.hi < 1.0
+    # true P(X > Y) for N(1,1) vs N(0,1) is Phi(1/sqrt(2)) = 0.760
+    assert iv.lo < stats.norm.cdf(1 / math.sqrt(2)) < iv.hi
+    with pytest.raises(TypeError):
+        A.probability_of_improvement_ci({"a": [1]}, [1])
+    with pytest.raises(ValueError, match="different tasks"):
+        A.probability_of_improvement({"a": [1]}, {"b": [1]})
+
+
+# -- verdicts -------------------------------------------------------------------------------------
+def test_verdict_rule_edge_cases():
+    v = A.verdict
+    assert v(0.51, 0.9, 5) == "holds"
+    assert v(0.5, 0.9, 10) == "undecided"  # strict: touching 0.5 is not above it
+    assert v(0.1, 0.49, 5) == "does not hold"
+    assert v(0.1, 0.5, 10) == "undecided"
+    assert v(0.3, 0.7, 10) == "undecided"
+    assert v(1.0, 1.0, 4) == "undecided"  # too few seeds, however clear the interval
+    assert v(1.0, 1.0, 2, min_seeds=2) == "holds"
+    assert v(0.0, 0.0, 4, min_seeds=4) == "does not hold"
+    assert v(np.nan, np.nan, 10) == "no data"
+    assert v(0.6, 0.9, 0) == "no data"
+    assert v(0.1, 0.2, 5, threshold=0.0) == "holds"  # one-sample claims: interval vs 0
+    with pytest.raises(ValueError, match="above"):
+        v(0.9, 0.6, 5)
+    assert A.verdict_text("undecided", 2) == "undecided at 2 seeds"
+    assert A.verdict_text("undecided", 1) == "undecided at 1 seed"
+    assert A.verdict_text("holds", 10) == "holds"
+
+
+def _two_algos(n: int, gap: float) -> pd.DataFrame:
+    rng = np.random.default_rng(n)
+    rows = []
+    for algo, shift in (("cppo", gap), ("ppo", 0.0)):
+        for s in range(n):
+            rows.append({"algo": algo, "env_id": "Hopper-v5", "seed": s, "v": shift + rng.normal()})
+    return pd.DataFrame(rows)
+
+
+def test_compare_verdicts_follow_the_evidence():
+    assert A.compare(_two_algos(10, 5.0), "v", "cppo", "ppo", ["Hopper-v5"])["verdict"] == "holds"
+    assert (
+        A.compare(_two_algos(10, -5.0), "v", "cppo", "ppo", ["Hopper-v5"])["verdict"]
+        == "does not hold"
+    )
+    # lower is better: a large value is worse
+    assert (
+        A.compare(_two_algos(10, 5.0), "v", "cppo", "ppo", ["Hopper-v5"], higher_is_better=False)[
+            "verdict"
+        ]
+        == "does not hold"
+    )
+    out = A.compare(_two_algos(2, 5.0), "v", "cppo", "ppo", ["Hopper-v5"])
+    assert out["poi"] == 1.0 and (out["poi_lo"], out["poi_hi"]) == (1.0, 1.0)
+    assert out["verdict_text"] == "undecided at 2 seeds"
+    assert out["mwu_p"] == pytest.approx(1 / 3)  # the exact test: no evidence at 2 vs 2
+
+
+# -- loaders --------------------------------------------------------------------------------------
+def test_results_path(results, tmp_path):
+    assert A.results_path("x", results) == results
+    (tmp_path / "results" / "p" / "runs").mkdir(parents=True)
+    assert A.results_path("p", base=tmp_path) == tmp_path / "results" / "p"
+    with pytest.raises(FileNotFoundError, match="paper-repro sweep --profile lite"):
+        A.results_path("lite", base=tmp_path)
+    assert A.profile_name(results, "other") == "synthetic"
+    assert A.profile_name(tmp_path, "other") == "other"
+
+
+def test_list_runs(results):
+    runs = A.list_runs(results)
+    assert len(runs) == 2 * 3 * 3 + 1
+    assert runs["done"].sum() == 18
+    unf = runs[~runs["done"]].iloc[0]
+    assert (unf["algo"], unf["env_id"], unf["seed"]) == ("ppo", "Swimmer-v5", 9)
+    assert math.isnan(unf["best_ret_mean"])
+    assert set(runs["run_dir"]) >= {"runs/cppo/Hopper-v5/seed0"}
+    # paper order: envs as in Table 1 (Swimmer before Hopper), algorithms VPG, PPO, CPPO
+    assert list(dict.fromkeys(runs["env_id"])) == ["Swimmer-v5", "Hopper-v5"]
+    assert list(dict.fromkeys(runs["algo"])) == ["vpg", "ppo", "cppo"]
+    assert (runs["total_steps"] == 1000).all()
+    sub = A.list_runs(results, envs=["Hopper-v5"], algos=["cppo"])
+    assert len(sub) == 3 and set(sub["algo"]) == {"cppo"}
+    with pytest.raises(ValueError, match="not in the results"):
+        A.list_runs(results, envs=["Hopper-v3"])
+    with pytest.raises(TypeError):
+        A.list_runs(results, algos="cppo")
+
+
+def test_load_progress_and_curves(results):
+    prog = A.load_progress(results)
+    assert len(prog) == 18 * 10 + 5
+    assert prog.loc[prog["epoch"] == 0, "ret_mean"].isna().all()  # empty cells are NaN
+    assert len(A.load_progress(results, finished_only=True)) == 180
+    curves = A.training_curves(A.load_progress(results, algos=["cppo"], envs=["Hopper-v5"]))
+    last = curves[curves["total_steps"] == 1000].iloc[0]
+    per_seed = np.array([1200.0, 1210.0, 1220.0])
+    assert last["mean"] == pytest.approx(per_seed.mean())
+    assert last["std"] == pytest.approx(per_seed.std(ddof=1))
+    assert last["n"] == 3
+    assert curves[curves["total_steps"] == 100].iloc[0]["n"] == 0  # epoch 0: no episode
+    sm = A.training_curves(A.load_progress(results, algos=["cppo"], envs=["Hopper-v5"]), smooth=2)
+    r = sm[sm["total_steps"] == 1000].iloc[0]
+    assert r["mean"] == pytest.approx((per_seed * (1.0 + 0.9) / 2).mean())
+
+
+def test_load_best_and_table(results):
+    best = A.load_best(results)
+    assert len(best) == 18  # the unfinished run is left out
+    row = best[(best["algo"] == "ppo") & (best["env_id"] == "Hopper-v5") & (best["seed"] == 1)]
+    row = row.iloc[0]
+    assert row["best_ret_mean"] == 1010.0
+    assert row["best_epoch"] == 9
+    assert row["final_ret"] == pytest.approx(1010.0)  # last 10 % of 10 epochs = the last one
+    tab = A.best_return_table(best)
+    c = tab[(tab["algo"] == "cppo") & (tab["env"] == "Swimmer")].iloc[0]
+    assert (c["mean"], c["std"], c["n"]) == pytest.approx((160.0, 10.0, 3))
+    marked = A.best_in_column(tab)
+    assert set(marked.loc[marked["best"], "algo"]) == {"cppo"}
+    comp = A.table1_comparison(tab)
+    ours = comp[comp["source"] == "ours"].set_index("algo")
+    assert ours.loc["cppo", "Hopper"] == "1210.0 ± 10.0" and ours.loc["cppo", "Hopper:best"]
+    paper = comp[comp["source"] == "paper"].set_index("algo")
+    assert paper.loc["cppo", "Hopper"] == "3144.6 ± 158.4"
+    assert set(paper.index) == {"vpg", "trpo", "ppo", "pg-cmdp", "cppo"}
+    assert "Ant" not in comp.columns  # the paper's rows are restricted to our envs
+    md = A.markdown_table(
+        pd.DataFrame({"a": ["x", "y"], "b": [1.5, np.nan]}),
+        pd.DataFrame({"a": [True, False], "b": [False, False]}),
+    )
+    assert md.splitlines() == ["| a | b |", "|---|---|", "| **x** | 1.5 |", "| y |  |"]
+
+
+def test_paper_table1_is_the_papers():
+    t = A.paper_table1()
+    assert len(t) == 25 and (t["n"] == 10).all()
+    means = t.set_index(["algo", "env"])["mean"]
+    # FACTS.md section 3, order Ant / HalfCheetah / Hopper / Walker2d / Swimmer
+    facts = {
+        "vpg": (12.8, 896.9, 888.4, 628.6, 48.3),
+        "trpo": (1625.4, 2073.8, 2391.4, 2005.6, 101.2),
+        "ppo": (3372.2, 3245.4, 2726.0, 2946.3, 122.0),
+        "pg-cmdp": (7.4, 928.7, 1039.2, 596.7, 55.4),
+        "cppo": (3514.7, 3680.5, 3144.6, 3194.0, 182.5),
+    }
+    for algo, vals in facts.items():
+        for env, v in zip(
+            ("Ant", "HalfCheetah", "Hopper", "Walker2d", "Swimmer"), vals, strict=True
+        ):
+            assert means[(algo, env)] == v
+    marked = A.best_in_column(t)
+    assert set(marked.loc[marked["best"], "algo"]) == {"cppo"}  # bold in every column
+
+
+def test_load_eval_and_risk(results):
+    ev = A.load_eval(results, "mass")
+    assert len(ev) == 18 * 3 and set(ev["level"]) == {0.5, 1.0, 2.0}
+    assert A.load_eval(results, "uniform").empty  # no such table: empty, with the columns
+    assert "ret_mean" in A.load_eval(results, "uniform").columns
+    with pytest.raises(ValueError, match="policy 'best'"):
+        A.load_eval(results, "mass", policy="best")
+    assert len(A.load_eval(results, "mass", policy=None)) == 54
+    risk = A.load_risk(results, algos=["vpg"])
+    assert len(risk) == 6 and set(risk["algo"]) == {"vpg"}
+    assert A.available_disturbances(results)[:3] == ["none", "mass", "noise"]
+
+
+def test_disturbance_curves(results):
+    c = A.disturbance_curves(A.load_eval(results, "mass", envs=["Hopper-v5"], algos=["ppo"]))
+    assert list(c["level"]) == [0.5, 1.0, 2.0]
+    at1 = c[c["level"] == 1.0].iloc[0]
+    assert at1["mean"] == pytest.approx(1010.0) and at1["std"] == pytest.approx(10.0)
+    assert at1["mass_paper"] == pytest.approx(3.53)  # k times the paper's Hopper torso mass
+    assert at1["torso_mass"] == pytest.approx(3.6652)
+    n = A.disturbance_curves(A.load_eval(results, "noise", envs=["Swimmer-v5"]))
+    assert n["mass_paper"].isna().all() and n["torso_mass"].isna().all()
+
+
+def test_robustness_table_drop_definitions(results):
+    none = A.load_eval(results, "none")
+    mass = A.load_eval(results, "mass", envs=["Hopper-v5"], algos=["ppo"])
+    rob = A.robustness_table(mass, none)
+    r = rob[rob["seed"] == 0].iloc[0]
+    # k = 0.5 and 2 are both one octave away: each costs 30 % of 1000
+    assert r["ret_undisturbed"] == 1000.0
+    assert r["ret_disturbed"] == pytest.approx(700.0)
+    assert r["drop"] == pytest.approx(300.0) and r["rel_drop"] == pytest.approx(0.3)
+    assert r["n_levels"] == 2
+    big = A.robustness_table(mass, none, how="largest").iloc[0]
+    assert big["n_levels"] == 2 and big["drop"] == pytest.approx(300.0)  # a tie: both ends
+    noise = A.load_eval(results, "noise", envs=["Hopper-v5"], algos=["cppo"])
+    m = A.robustness_table(noise, none).iloc[0]
+    assert m["drop"] == pytest.approx(1200.0 * 0.1 * (1 + 2) / 2)  # mean over eps 0.1, 0.2
+    lg = A.robustness_table(noise, none, how="largest").iloc[0]
+    assert lg["drop"] == pytest.approx(1200.0 * 0.1 * 2) and lg["level_max"] == 0.2
+    # without the undisturbed level in the grid, the 'none' table is used
+    no0 = A.robustness_table(noise[noise["level"] > 0], none).iloc[0]
+    assert no0["ret_undisturbed"] == 1200.0 and no0["drop"] == pytest.approx(m["drop"])
+    assert math.isnan(A.robustness_table(noise[noise["level"] > 0]).iloc[0]["drop"])
+    with pytest.raises(ValueError, match="how"):
+        A.robustness_table(noise, how="max")
+
+
+def test_vfr_join_and_spearman(results):
+    none = A.load_eval(results, "none")
+    rob = A.robustness_table(A.load_eval(results, "fgsm"), none)
+    j = A.vfr_vs_drop(A.load_risk(results), rob)
+    assert len(j) == 18 and {"vfr_critic", "vfr_mc", "ret_cvar", "drop"} <= set(j.columns)
+    rho = A.spearman_table(j, ["vfr_critic", "vfr_mc"], "drop")
+    assert len(rho) == 4  # 2 envs x 1 disturbance x 2 variables
+    for r in rho.itertuples():
+        sub = j[j["env_id"] == r.env_id]
+        expect = stats.spearmanr(sub[r.x], sub["drop"]).statistic
+        assert r.rho == pytest.approx(expect) and r.n == 9
+    # the synthetic drop is proportional to base * sensitivity, as is vfr_critic
+    assert (rho.loc[rho["x"] == "vfr_critic", "rho"] > 0.9).all()
+    tiny = A.spearman_table(j.head(2), ["vfr_critic"], "drop")
+    assert tiny["rho"].isna().all()
+    ranks = A.within_rank(j, "drop")
+    assert ranks.between(0, 1).all() and ranks.max() == 1.0
+
+
+def test_claims_on_synthetic_results(results):
+    best = A.load_best(results)
+    ret = A.return_claims(best, n_boot=500)
+    # cppo beats ppo and vpg in every seed pair of every env, but with 3 seeds: undecided
+    assert set(ret["baseline"]) == {"vpg", "ppo"} and set(ret["env"]) == {
+        "Hopper-v5",
+        "Swimmer-v5",
+        "all",
+    }
+    assert (ret["poi"] == 1.0).all()
+    assert (ret["verdict_text"] == "undecided at 3 seeds").all()
+    assert (A.return_claims(best, n_boot=500, min_seeds=3)["verdict"] == "holds").all()
+    assert ret.loc[ret["env"] == "Swimmer-v5", "paper_emphasis"].all()
+    none = A.load_eval(results, "none")
+    rob = pd.concat(
+        [A.robustness_table(A.load_eval(results, d), none) for d in A.ROBUSTNESS_DISTURBANCES]
+    )
+    rc = A.robustness_claims(rob, n_boot=500, min_seeds=3)
+    assert set(rc["disturbance"]) == {"mass", "noise", "fgsm"}
+    assert (rc["verdict"] == "holds").all()  # cppo: higher disturbed return and smaller drop
+    dg = A.degradation_claims(rob, n_boot=500, min_seeds=3)
+    assert (dg["verdict"] == "holds").all() and len(dg) == 6
+    lv = A.low_vfr_claims(A.load_risk(results), rob, n_boot=500, min_seeds=3)
+    assert set(lv["target"]) == {"vpg"} and set(lv["baseline"]) == {"ppo", "cppo"}
+    assert (lv["verdict"] == "holds").all()
+    allc = pd.concat([ret, rc, dg, lv], ignore_index=True)
+    assert list(allc.columns) == A.CLAIM_COLUMNS
+    md = A.claims_markdown(allc, "t")
+    assert md.startswith("t\n\n| section |") and "undecided at 3 seeds" in md
+    assert A.verdict_counts(allc)["holds"] == len(rc) + len(dg) + len(lv)
+
+
+# -- the notebooks --------------------------------------------------------------------------------
+EXPERIMENT_NOTEBOOKS = [
+    "fig1_training_curves",
+    "table1_best_returns",
+    "fig2_mass",
+    "fig3_observation_noise",
+    "fig4_fgsm",
+    "fig5_strong_attacks",
+    "fig6_vfr_vs_robustness",
+    "claims",
+]
+NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+
+
+@pytest.mark.parametrize("name", EXPERIMENT_NOTEBOOKS)
+def test_experiment_notebook_is_clean_and_parameterised(name):
+    from paper_repro.notebooks import declared_parameters
+
+    path = NOTEBOOK_DIR / f"{name}.ipynb"
+    nb = json.loads(path.read_text())
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "code":
+            assert not cell.get("outputs") and cell.get("execution_count") is None
+    assert {"figures_dir", "quick", "profile", "results_dir", "envs", "algos"} <= (
+        declared_parameters(path)
+    )
+    first_code = next(c for c in nb["cells"] if c["cell_type"] == "code")
+    assert "parameters" in first_code["metadata"].get("tags", [])
+
+
+@pytest.mark.parametrize("name", EXPERIMENT_NOTEBOOKS)
+def test_experiment_notebook_runs_on_synthetic_results(name, results, tmp_path):
+    from paper_repro.notebooks import run_notebook
+
+    figures = tmp_path / "figures"
+    run_notebook(
+        NOTEBOOK_DIR / f"{name}.ipynb",
+        {"figures_dir": str(figures), "quick": True, "results_dir": str(results)},
+        out_dir=tmp_path / "build",
+    )
+    for ext in ("png", "pdf", "csv"):
+        assert (figures / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext} missing"
+    summary = json.loads((figures / f"{name}_summary.json").read_text())
+    assert summary["parameters"]["profile"] == "synthetic"
+    if name == "claims":
+        assert (figures / "claims.md").read_text().count("\n") > 10
+        table = pd.read_csv(figures / "claims.csv")
+        assert list(table.columns) == A.CLAIM_COLUMNS
+        assert set(table["verdict"]) == {"undecided"}  # 3 seeds < min_seeds
+    if name == "table1_best_returns":
+        assert "**1210.0 ± 10.0**" in (figures / f"{name}.md").read_text()
