@@ -41,11 +41,18 @@ Definitions used throughout (the notebooks repeat them):
   the per-env values (rliable's definition). Its bootstrap resamples X and Y independently within
   each env.
 * **Verdict** (:func:`verdict`): "holds" if the 95 % interval of P(target better than baseline)
-  lies entirely above 0.5, "does not hold" if entirely below 0.5, otherwise "undecided". A
-  verdict other than "undecided" also needs at least :data:`MIN_SEEDS` (5) runs in each group:
-  with fewer, the bootstrap distribution has too few distinct values to be trusted (2 vs 2
-  seeds that separate completely give the interval [1, 1], while an exact rank test gives
-  p = 1/3). One-sample claims (the drop is positive) use the interval of the IQM against 0.
+  lies entirely above 0.5, "does not hold" if entirely below 0.5, otherwise "undecided"; and a
+  decided verdict also needs a **rank test to agree** at the two-sided 5 % level (the
+  Mann-Whitney U test per task, :func:`mann_whitney_p`; over all tasks a permutation test with
+  labels permuted within tasks, :func:`stratified_permutation_p`), and at least
+  :data:`MIN_SEEDS` (3) runs per group. The percentile bootstrap alone is anti-conservative with
+  few seeds: 2 vs 2 seeds that separate completely give the interval [1, 1] (the exact test:
+  p = 1/3), and with two samples from the *same* distribution its interval excludes 0.5 in about
+  21 % of cases at 3 seeds, 10 % at 5 and 5 % at 10 (measured here); requiring the rank test
+  keeps false verdicts at or below 5 %. With 2 or 3 seeds per algorithm no per-task verdict is
+  possible (the exact test cannot go below p = 1/3 and 1/10); rows that pool several tasks or
+  algorithms can be decided with fewer seeds each. One-sample claims (the drop is positive) use
+  the interval of the IQM against 0 and the Wilcoxon signed-rank test (:func:`wilcoxon_p`).
 """
 
 from __future__ import annotations
@@ -74,7 +81,9 @@ STRONG_ATTACKS = ("critic", "mad")  # SA-PPO's attacks (not in the paper)
 UNDISTURBED_LEVEL = {"mass": 1.0}  # every other disturbance: 0.0
 N_BOOT = 10_000
 CI = 0.95
-MIN_SEEDS = 5
+MIN_SEEDS = 3
+LEVEL = 0.05  # the rank test's two-sided level
+N_PERM = 10_000
 FINAL_FRACTION = 0.1
 
 # The paper's Table 1 (Ying et al., IJCAI-22, cppo-ijcai22.tex, table "performance_table"; the
@@ -930,8 +939,8 @@ def probability_of_improvement_ci(
 
 
 def mann_whitney_p(x: ArrayLike, y: ArrayLike) -> float:
-    """Two-sided Mann-Whitney U p-value (scipy, exact for small samples without ties); NaN if
-    undefined. Reported beside the verdict, not used by it."""
+    """Two-sided Mann-Whitney U p-value of x against y (scipy: exact for small samples without
+    ties, else the normal approximation); 1 if every value is equal, NaN if a sample is empty."""
     from scipy import stats
 
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
@@ -942,20 +951,65 @@ def mann_whitney_p(x: ArrayLike, y: ArrayLike) -> float:
     return float(stats.mannwhitneyu(x, y, alternative="two-sided").pvalue)
 
 
+def stratified_permutation_p(
+    x: Mapping[Any, ArrayLike], y: Mapping[Any, ArrayLike], n_perm: int = N_PERM, seed: int = 0
+) -> float:
+    """Two-sided permutation p-value of the mean-over-tasks probability of improvement.
+
+    Under the null hypothesis the two algorithms' runs of a task are exchangeable: the labels
+    are permuted within each task, ``n_perm`` times, and p = (1 + #{|P* - 1/2| >= |P - 1/2|}) /
+    (1 + n_perm) (the rank test behind the all-tasks rows; with one task it approximates
+    :func:`mann_whitney_p`).
+    """
+    xs, ys = _paired_strata(x, y)
+    rng = np.random.default_rng(seed)
+    obs = abs(np.mean([_poi_matrix(a, b).mean() for a, b in zip(xs, ys, strict=True)]) - 0.5)
+    perm = np.zeros(n_perm)
+    for a, b in zip(xs, ys, strict=True):
+        pool = np.concatenate([a, b])
+        idx = np.argsort(rng.random((n_perm, pool.size)), axis=1)
+        shuffled = pool[idx]
+        perm += _poi_matrix(shuffled[:, : a.size], shuffled[:, a.size :]).mean(axis=(1, 2))
+    perm = np.abs(perm / len(xs) - 0.5)
+    return float((1 + np.sum(perm >= obs - 1e-12)) / (1 + n_perm))
+
+
+def wilcoxon_p(d: ArrayLike) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of ``d`` against 0 (scipy; exact for small samples
+    without ties or zeros); 1 if every value is 0, NaN if empty."""
+    from scipy import stats
+
+    d = np.asarray(d, dtype=float).reshape(-1)
+    if d.size == 0:
+        return math.nan
+    if np.all(d == 0):
+        return 1.0
+    return float(stats.wilcoxon(d, alternative="two-sided").pvalue)
+
+
 def verdict(
-    lo: float, hi: float, n_min: int, threshold: float = 0.5, min_seeds: int = MIN_SEEDS
+    lo: float,
+    hi: float,
+    n_min: int,
+    threshold: float = 0.5,
+    min_seeds: int = MIN_SEEDS,
+    p_value: float | None = None,
+    level: float = LEVEL,
 ) -> str:
     """'holds' / 'does not hold' / 'undecided' / 'no data' (see the module notes).
 
     'holds' if ``lo > threshold``, 'does not hold' if ``hi < threshold`` (both strict), else
-    'undecided'; always 'undecided' when the smallest group has fewer than ``min_seeds`` runs;
-    'no data' when the interval is NaN or a group is empty.
+    'undecided'. A decided verdict also needs the rank test to agree (``p_value < level``, when
+    a p-value is given; NaN counts as no agreement) and at least ``min_seeds`` runs in the
+    smallest group. 'no data' when the interval is NaN or a group is empty.
     """
     if n_min <= 0 or not (np.isfinite(lo) and np.isfinite(hi)):
         return "no data"
     if lo > hi:
         raise ValueError(f"interval lower end {lo} is above its upper end {hi}")
     if n_min < min_seeds:
+        return "undecided"
+    if p_value is not None and not (np.isfinite(p_value) and p_value < level):
         return "undecided"
     if lo > threshold:
         return "holds"
@@ -991,7 +1045,8 @@ CLAIM_COLUMNS = [
     "poi",
     "poi_lo",
     "poi_hi",
-    "mwu_p",
+    "p_value",
+    "test",
     "paper_emphasis",
     "verdict",
     "verdict_text",
@@ -1049,13 +1104,19 @@ def compare(
             seed=seed,
         )
         out["poi"], out["poi_lo"], out["poi_hi"] = p.point, p.lo, p.hi
-        out["mwu_p"] = (
-            mann_whitney_p(xs[env_ids[0]], ys[env_ids[0]]) if len(env_ids) == 1 else math.nan
-        )
+        if len(env_ids) == 1:
+            out["p_value"] = mann_whitney_p(xs[env_ids[0]], ys[env_ids[0]])
+            out["test"] = "Mann-Whitney U"
+        else:
+            out["p_value"] = stratified_permutation_p(xs, ys, n_perm=min(n_boot, N_PERM), seed=seed)
+            out["test"] = "permutation within tasks"
     else:
-        out["poi"], out["poi_lo"], out["poi_hi"], out["mwu_p"] = (*nan3, math.nan)
+        out["poi"], out["poi_lo"], out["poi_hi"], out["p_value"] = (*nan3, math.nan)
+        out["test"] = ""
     n_min = min(n_t, n_b)
-    out["verdict"] = verdict(out["poi_lo"], out["poi_hi"], n_min, 0.5, min_seeds)
+    out["verdict"] = verdict(
+        out["poi_lo"], out["poi_hi"], n_min, 0.5, min_seeds, p_value=out["p_value"]
+    )
     out["verdict_text"] = verdict_text(out["verdict"], n_min)
     return out
 
@@ -1162,7 +1223,8 @@ def degradation_claims(
     """Secs. 5.3-5.4 "performance decreases under the disturbance", per env and disturbance.
 
     Evidence: the IQM of the drop over every run of every algorithm (bootstrap stratified by
-    algorithm) with its interval against 0; the runs per algorithm set the seed count.
+    algorithm) with its interval against 0, and a Wilcoxon signed-rank test of the pooled drops;
+    the runs per algorithm set the seed count.
     """
     rows = []
     for d in disturbances:
@@ -1175,9 +1237,10 @@ def degradation_claims(
             if not strata:
                 continue
             iv = iqm_ci(strata, n_boot=n_boot)
-            v = verdict(iv.lo, iv.hi, iv.n_min, 0.0, min_seeds)
+            p = wilcoxon_p(se["drop"].to_numpy(float))
+            v = verdict(iv.lo, iv.hi, iv.n_min, 0.0, min_seeds, p_value=p)
             stats = {
-                "better": "higher",
+                "better": "positive",
                 "n_target": int(sum(iv.sizes)),
                 "n_baseline": 0,
                 "iqm_target": iv.point,
@@ -1189,11 +1252,12 @@ def degradation_claims(
                 "poi": math.nan,
                 "poi_lo": math.nan,
                 "poi_hi": math.nan,
-                "mwu_p": math.nan,
+                "p_value": p,
+                "test": "Wilcoxon signed-rank",
                 "verdict": v,
                 "verdict_text": verdict_text(v, iv.n_min),
             }
-            rows.append(_claim_row("degrades", e, d, "drop > 0", "all algorithms", "", stats))
+            rows.append(_claim_row("degrades", e, d, "drop", "all algorithms", "", stats))
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
 
 
@@ -1251,7 +1315,10 @@ def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
             "claim": claims["claim"],
             "env": claims["env"],
             "disturbance": claims["disturbance"],
-            "metric": claims["metric"] + " (" + claims["better"] + " is better)",
+            "metric": [
+                f"{m} ({b} is better)" if b in ("higher", "lower") else f"{m} ({b} claimed)"
+                for m, b in zip(claims["metric"], claims["better"], strict=True)
+            ],
             "target vs baseline": claims["target"]
             + np.where(claims["baseline"] != "", " vs " + claims["baseline"], ""),
             "n": claims["n_target"].astype(str) + " / " + claims["n_baseline"].astype(str),
@@ -1267,6 +1334,10 @@ def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
             ],
             "P(better) [95% CI]": [
                 iv(*r, 2) for r in claims[["poi", "poi_lo", "poi_hi"]].to_numpy(float)
+            ],
+            "rank test p": [
+                "" if not np.isfinite(v) else f"{v:.3g}"
+                for v in pd.to_numeric(claims["p_value"], errors="coerce")
             ],
             "verdict": claims["verdict_text"],
         }

@@ -278,9 +278,16 @@ def test_verdict_rule_edge_cases():
     assert v(0.1, 0.49, 5) == "does not hold"
     assert v(0.1, 0.5, 10) == "undecided"
     assert v(0.3, 0.7, 10) == "undecided"
-    assert v(1.0, 1.0, 4) == "undecided"  # too few seeds, however clear the interval
+    assert v(1.0, 1.0, 2) == "undecided"  # too few seeds, however clear the interval
     assert v(1.0, 1.0, 2, min_seeds=2) == "holds"
     assert v(0.0, 0.0, 4, min_seeds=4) == "does not hold"
+    # the rank test must agree
+    assert v(0.6, 0.9, 10, p_value=0.01) == "holds"
+    assert v(0.1, 0.4, 10, p_value=0.049) == "does not hold"
+    assert v(0.6, 0.9, 10, p_value=0.05) == "undecided"  # strict: p must be below the level
+    assert v(0.6, 0.9, 10, p_value=np.nan) == "undecided"
+    assert v(0.6, 0.9, 10, p_value=0.07, level=0.1) == "holds"
+    assert v(0.3, 0.7, 10, p_value=0.001) == "undecided"  # the interval still decides
     assert v(np.nan, np.nan, 10) == "no data"
     assert v(0.6, 0.9, 0) == "no data"
     assert v(0.1, 0.2, 5, threshold=0.0) == "holds"  # one-sample claims: interval vs 0
@@ -316,7 +323,45 @@ def test_compare_verdicts_follow_the_evidence():
     out = A.compare(_two_algos(2, 5.0), "v", "cppo", "ppo", ["Hopper-v5"])
     assert out["poi"] == 1.0 and (out["poi_lo"], out["poi_hi"]) == (1.0, 1.0)
     assert out["verdict_text"] == "undecided at 2 seeds"
-    assert out["mwu_p"] == pytest.approx(1 / 3)  # the exact test: no evidence at 2 vs 2
+    assert out["p_value"] == pytest.approx(1 / 3)  # the exact test: no evidence at 2 vs 2
+    assert out["test"] == "Mann-Whitney U"
+    out = A.compare(_two_algos(2, 5.0), "v", "cppo", "ppo", ["Hopper-v5"], min_seeds=1)
+    assert out["verdict_text"] == "undecided at 2 seeds"  # the rank test alone blocks it
+
+
+def test_verdict_rule_keeps_false_verdicts_at_the_tests_level():
+    """Two samples from one distribution: the bootstrap interval alone excludes 0.5 too often
+    with 5 seeds; with the rank test required, at most ~5 % of verdicts are wrong."""
+    rng = np.random.default_rng(0)
+    trials, boot_only, rule = 300, 0, 0
+    for t in range(trials):
+        x, y = rng.normal(size=5), rng.normal(size=5)
+        iv = A.probability_of_improvement_ci(x, y, n_boot=1000, seed=t)
+        boot_only += A.verdict(iv.lo, iv.hi, 5) != "undecided"
+        rule += A.verdict(iv.lo, iv.hi, 5, p_value=A.mann_whitney_p(x, y)) != "undecided"
+    assert boot_only / trials > 0.07  # anti-conservative on its own
+    assert rule / trials <= 0.06
+
+
+def test_rank_tests():
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(size=7), rng.normal(0.7, 1.0, size=7)
+    # with one task the permutation test approximates the exact Mann-Whitney test
+    assert A.stratified_permutation_p({"a": x}, {"a": y}, n_perm=20000) == pytest.approx(
+        A.mann_whitney_p(x, y), abs=0.02
+    )
+    assert A.mann_whitney_p([1, 2], [3, 4]) == pytest.approx(1 / 3)
+    assert A.mann_whitney_p([2, 2], [2]) == 1.0
+    assert math.isnan(A.mann_whitney_p([], [1]))
+    # two tasks, complete separation in both: every permutation but the identity is less extreme
+    p = A.stratified_permutation_p(
+        {"a": [5, 6, 7], "b": [9, 8, 7]}, {"a": [1, 2, 3], "b": [0, 1, 2]}
+    )
+    assert p < 0.01
+    assert A.wilcoxon_p(np.arange(1.0, 9.0)) == pytest.approx(
+        stats.wilcoxon(np.arange(1.0, 9.0)).pvalue
+    )
+    assert A.wilcoxon_p([0.0, 0.0]) == 1.0 and math.isnan(A.wilcoxon_p([]))
 
 
 # -- loaders --------------------------------------------------------------------------------------
@@ -483,36 +528,72 @@ def test_vfr_join_and_spearman(results):
     assert ranks.between(0, 1).all() and ranks.max() == 1.0
 
 
-def test_claims_on_synthetic_results(results):
-    best = A.load_best(results)
-    ret = A.return_claims(best, n_boot=500)
-    # cppo beats ppo and vpg in every seed pair of every env, but with 3 seeds: undecided
-    assert set(ret["baseline"]) == {"vpg", "ppo"} and set(ret["env"]) == {
-        "Hopper-v5",
-        "Swimmer-v5",
-        "all",
-    }
-    assert (ret["poi"] == 1.0).all()
-    assert (ret["verdict_text"] == "undecided at 3 seeds").all()
-    assert (A.return_claims(best, n_boot=500, min_seeds=3)["verdict"] == "holds").all()
-    assert ret.loc[ret["env"] == "Swimmer-v5", "paper_emphasis"].all()
+def _robust(results: Path) -> pd.DataFrame:
     none = A.load_eval(results, "none")
-    rob = pd.concat(
+    return pd.concat(
         [A.robustness_table(A.load_eval(results, d), none) for d in A.ROBUSTNESS_DISTURBANCES]
     )
-    rc = A.robustness_claims(rob, n_boot=500, min_seeds=3)
-    assert set(rc["disturbance"]) == {"mass", "noise", "fgsm"}
-    assert (rc["verdict"] == "holds").all()  # cppo: higher disturbed return and smaller drop
-    dg = A.degradation_claims(rob, n_boot=500, min_seeds=3)
-    assert (dg["verdict"] == "holds").all() and len(dg) == 6
-    lv = A.low_vfr_claims(A.load_risk(results), rob, n_boot=500, min_seeds=3)
-    assert set(lv["target"]) == {"vpg"} and set(lv["baseline"]) == {"ppo", "cppo"}
-    assert (lv["verdict"] == "holds").all()
-    allc = pd.concat([ret, rc, dg, lv], ignore_index=True)
-    assert list(allc.columns) == A.CLAIM_COLUMNS
+
+
+def test_claims_with_three_seeds_are_undecided(results):
+    best = A.load_best(results)
+    ret = A.return_claims(best, n_boot=500)
+    # cppo beats ppo and vpg in every seed pair of every env, but 3 vs 3 seeds cannot show it
+    assert set(ret["baseline"]) == {"vpg", "ppo"}
+    assert set(ret["env"]) == {"Hopper-v5", "Swimmer-v5", "all"}
+    assert (ret["poi"] == 1.0).all() and (ret["poi_lo"] == 1.0).all()
+    per_env = ret[ret["env"] != "all"]
+    assert (per_env["verdict_text"] == "undecided at 3 seeds").all()
+    assert np.allclose(per_env["p_value"], 0.1)  # the exact test's smallest p
+    # pooled over 2 tasks, 3 seeds each: complete separation in both is p ~ 2/400
+    pooled = ret[ret["env"] == "all"]
+    assert (pooled["p_value"] < 0.02).all() and (pooled["verdict"] == "holds").all()
+    assert ret.loc[ret["env"] == "Swimmer-v5", "paper_emphasis"].all()
+    assert not ret.loc[ret["env"] == "all", "paper_emphasis"].any()
+    allc = pd.concat(
+        [
+            per_env,
+            A.robustness_claims(_robust(results), n_boot=500),
+            A.degradation_claims(_robust(results), n_boot=500),
+        ],
+        ignore_index=True,
+    )
+    pairwise = allc[allc["claim"] != "degrades"]
+    assert set(pairwise["verdict"]) == {"undecided"}
+    # degrades pools 3 algorithms x 3 seeds = 9 positive drops: Wilcoxon p = 2/512
+    dg = allc[allc["claim"] == "degrades"]
+    assert np.allclose(dg["p_value"], 2 / 512) and (dg["verdict"] == "holds").all()
     md = A.claims_markdown(allc, "t")
     assert md.startswith("t\n\n| section |") and "undecided at 3 seeds" in md
-    assert A.verdict_counts(allc)["holds"] == len(rc) + len(dg) + len(lv)
+
+
+def test_claims_with_six_seeds_hold(tmp_path):
+    results = write_synthetic_results(tmp_path / "r", seeds=range(6), unfinished=None)
+    best = A.load_best(results)
+    ret = A.return_claims(best, n_boot=500)
+    assert (ret["verdict"] == "holds").all()
+    assert set(ret["test"]) == {"Mann-Whitney U", "permutation within tasks"}
+    assert (ret["p_value"] < 0.01).all()
+    # reversed roles: the claim that PPO beats CPPO does not hold
+    rev = A.return_claims(best, targets=("ppo",), baselines=("cppo",), n_boot=500)
+    assert (rev["verdict"] == "does not hold").all() and (rev["poi"] < 0.02).all()
+    rob = _robust(results)
+    rc = A.robustness_claims(rob, n_boot=500)
+    assert set(rc["disturbance"]) == {"mass", "noise", "fgsm"}
+    assert set(rc["metric"]) == {"ret_disturbed", "drop"}
+    assert (rc["verdict"] == "holds").all()  # higher disturbed return and a smaller drop
+    dg = A.degradation_claims(rob, n_boot=500)
+    assert len(dg) == 6 and (dg["verdict"] == "holds").all()
+    assert (dg["test"] == "Wilcoxon signed-rank").all() and (dg["n_target"] == 18).all()
+    lv = A.low_vfr_claims(A.load_risk(results), rob, n_boot=500)
+    assert set(lv["target"]) == {"vpg"} and set(lv["baseline"]) == {"ppo", "cppo"}
+    assert (lv["poi"] > 0.5).all()
+    # vfr_mc has seed-dependent overlap on Swimmer (P = 0.83, exact p = 0.065): undecided
+    assert (lv.loc[lv["metric"] != "vfr_mc", "verdict"] == "holds").all()
+    allc = pd.concat([ret, rc, dg, lv], ignore_index=True)
+    assert list(allc.columns) == A.CLAIM_COLUMNS
+    counts = A.verdict_counts(allc)
+    assert counts["holds"] == (allc["verdict"] == "holds").sum() >= len(allc) - 2
 
 
 # -- the notebooks --------------------------------------------------------------------------------
@@ -563,6 +644,8 @@ def test_experiment_notebook_runs_on_synthetic_results(name, results, tmp_path):
         assert (figures / "claims.md").read_text().count("\n") > 10
         table = pd.read_csv(figures / "claims.csv")
         assert list(table.columns) == A.CLAIM_COLUMNS
-        assert set(table["verdict"]) == {"undecided"}  # 3 seeds < min_seeds
+        # 3 seeds per task: no per-task verdict is possible (exact p >= 0.1)
+        pairwise = table[(table["env"] != "all") & (table["claim"] != "degrades")]
+        assert set(pairwise["verdict"]) == {"undecided"}
     if name == "table1_best_returns":
         assert "**1210.0 ± 10.0**" in (figures / f"{name}.md").read_text()
