@@ -17,12 +17,16 @@ BUILD = REPO / "build" / "notebooks"
 
 def notebook_paths(only: list[str] | None = None) -> list[Path]:
     """Notebooks in run order (theory first, then the experiment figures)."""
-    paths = sorted(NOTEBOOKS.glob("*.ipynb"), key=lambda p: (not p.stem.startswith("theory"), p.stem))
+    paths = sorted(
+        NOTEBOOKS.glob("*.ipynb"), key=lambda p: (not p.stem.startswith("theory"), p.stem)
+    )
     if only:
         names = {Path(n).stem for n in only}
         unknown = names - {p.stem for p in paths}
         if unknown:
-            raise ValueError(f"unknown notebook(s) {sorted(unknown)}; available: {[p.stem for p in paths]}")
+            raise ValueError(
+                f"unknown notebook(s) {sorted(unknown)}; available: {[p.stem for p in paths]}"
+            )
         paths = [p for p in paths if p.stem in names]
     return paths
 
@@ -43,8 +47,14 @@ def run_notebook(path: Path, parameters: dict, out_dir: Path = BUILD) -> Path:
     params = {k: v for k, v in parameters.items() if k in declared}
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / path.name
-    pm.execute_notebook(str(path), str(out), parameters=params, cwd=str(path.parent), progress_bar=False,
-                        kernel_name="python3")
+    pm.execute_notebook(
+        str(path),
+        str(out),
+        parameters=params,
+        cwd=str(path.parent),
+        progress_bar=False,
+        kernel_name="python3",
+    )
     return out
 
 
@@ -67,6 +77,8 @@ def run_all(
         t0 = time.perf_counter()
         print(f"[{i}/{len(paths)}] {path.stem} ...", flush=True)
         done.append(run_notebook(path, params, out_dir))
-        print(f"[{i}/{len(paths)}] {path.stem} done in {time.perf_counter() - t0:.1f} s", flush=True)
+        print(
+            f"[{i}/{len(paths)}] {path.stem} done in {time.perf_counter() - t0:.1f} s", flush=True
+        )
     print(f"figures in {figures}; executed notebooks in {out_dir}")
     return done
