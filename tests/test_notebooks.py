@@ -10,6 +10,18 @@ from paper_repro.notebooks import declared_parameters, notebook_paths, run_noteb
 NOTEBOOKS = notebook_paths()
 
 
+EXPERIMENTS = [
+    "fig1_training_curves",
+    "table1_best_returns",
+    "fig2_mass",
+    "fig3_observation_noise",
+    "fig4_fgsm",
+    "fig5_strong_attacks",
+    "fig6_vfr_vs_robustness",
+    "claims",
+]
+
+
 def test_there_are_notebooks():
     assert {p.stem for p in NOTEBOOKS} >= {
         "theory_transition_bound",
@@ -17,6 +29,7 @@ def test_there_are_notebooks():
         "theory_cvar_return_vs_value",
         "theory_constrained_lower_bound",
         "theory_cvar_dual_cvxpy",
+        *EXPERIMENTS,
     }
 
 
@@ -34,7 +47,9 @@ def test_notebook_declares_parameters(path):
     assert {"figures_dir", "quick"} <= declared_parameters(path)
 
 
-@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.stem.startswith("theory")], ids=lambda p: p.stem)
+@pytest.mark.parametrize(
+    "path", [p for p in NOTEBOOKS if p.stem.startswith("theory")], ids=lambda p: p.stem
+)
 def test_theory_notebook_runs_and_writes_its_figure(path, tmp_path):
     figures = tmp_path / "figures"
     run_notebook(path, {"figures_dir": str(figures), "quick": True}, out_dir=tmp_path / "build")
@@ -43,3 +58,26 @@ def test_theory_notebook_runs_and_writes_its_figure(path, tmp_path):
         assert (figures / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext} missing"
     summary = json.loads((figures / f"{name}_summary.json").read_text())
     assert summary, "empty summary"
+
+
+def test_smoke_profile_end_to_end_every_experiment_figure_is_written(tmp_path):
+    """The README's main job on the smoke profile: sweep, evaluate, run every experiment notebook."""
+    from paper_repro.notebooks import run_all
+    from paper_repro.sweep import sweep
+
+    results, figures = tmp_path / "results", tmp_path / "figures"
+    outcome = sweep("smoke", results=results, progress=False)
+    assert not outcome.failed
+    run_all(
+        profile="smoke",
+        figures_dir=figures,
+        quick=True,
+        only=EXPERIMENTS,
+        results_dir=results,
+        out_dir=tmp_path / "build",
+    )
+    for name in EXPERIMENTS:
+        for ext in ("png", "pdf", "csv"):
+            assert (figures / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext} missing"
+        assert json.loads((figures / f"{name}_summary.json").read_text()), f"{name} summary empty"
+    assert "undecided" in (figures / "claims.md").read_text()  # 2 seeds decide nothing
