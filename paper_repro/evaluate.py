@@ -56,7 +56,7 @@ from paper_repro.perturb import (
     original_torso_mass,
     scale_body_mass,
 )
-from paper_repro.risk import check_alpha, lower_tail_mean
+from paper_repro.risk import check_alpha, lower_tail_mean, return_summary
 
 DISTURBANCES = ("none", "mass", "noise", "fgsm", "critic", "mad", "uniform")
 OBSERVATION_DISTURBANCES = ("noise", "fgsm", "critic", "mad", "uniform")
@@ -350,14 +350,7 @@ def _write(out: Path, rows: list[dict], columns: list[str]) -> None:
 
 
 def _summary(returns: np.ndarray, lengths: np.ndarray, alpha: float) -> dict:
-    return {
-        "ret_mean": float(returns.mean()),
-        "ret_std": float(returns.std()),
-        "ret_min": float(returns.min()),
-        "ret_max": float(returns.max()),
-        "ret_cvar": lower_tail_mean(returns, alpha),
-        "len_mean": float(lengths.mean()),
-    }
+    return return_summary(returns, lengths, alpha)
 
 
 # -- the sweep --------------------------------------------------------------------------------

@@ -150,3 +150,24 @@ def worst_k_mean(returns: ArrayLike, k: int) -> float:
     if not (1 <= int(k) <= d.size):
         raise ValueError(f"k must be between 1 and the number of returns ({d.size}); got {k}")
     return float(d[: int(k)].mean())
+
+
+RETURN_SUMMARY_KEYS = ("ret_mean", "ret_std", "ret_min", "ret_max", "ret_cvar", "len_mean")
+
+
+def return_summary(returns: ArrayLike, lengths: ArrayLike, alpha: float) -> dict[str, float | None]:
+    """Mean, std, min, max and -CVaR_alpha(-D) of episode returns, and the mean length.
+
+    Shared by the training log (progress.csv) and the robustness tables; all None if no episode.
+    """
+    d = np.asarray(returns, dtype=np.float64).reshape(-1)
+    if d.size == 0:
+        return dict.fromkeys(RETURN_SUMMARY_KEYS)
+    return {
+        "ret_mean": float(d.mean()),
+        "ret_std": float(d.std()),
+        "ret_min": float(d.min()),
+        "ret_max": float(d.max()),
+        "ret_cvar": lower_tail_mean(d, alpha),
+        "len_mean": float(np.mean(lengths)),
+    }

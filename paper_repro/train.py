@@ -38,19 +38,11 @@ from paper_repro.algos import ALGORITHMS, Algorithm
 from paper_repro.config import BaseConfig, config_from_dict, config_to_dict, make_config
 from paper_repro.envs import EnvBatch, make_env_batch
 from paper_repro.io import atomic_write, read_json, write_json_atomic
-from paper_repro.risk import lower_tail_mean
+from paper_repro.risk import RETURN_SUMMARY_KEYS, return_summary
 from paper_repro.rollout import collect_rollout
 
-PROGRESS_COLUMNS = [
-    "epoch",
-    "total_steps",
-    "ret_mean",
-    "ret_std",
-    "ret_min",
-    "ret_max",
-    "ret_cvar",
-    "len_mean",
-    "n_episodes",
+# What the algorithms report per epoch (None where an algorithm has no such quantity).
+ALGO_STAT_COLUMNS = (
     "eta",
     "lam",
     "beta",
@@ -60,11 +52,16 @@ PROGRESS_COLUMNS = [
     "loss_pg",
     "loss_v",
     "pi_iters",
-    "time",
-    "epoch_time",
-    "sps",
-]
+)
 TIMING_COLUMNS = ("time", "epoch_time", "sps")
+PROGRESS_COLUMNS = [
+    "epoch",
+    "total_steps",
+    *RETURN_SUMMARY_KEYS,
+    "n_episodes",
+    *ALGO_STAT_COLUMNS,
+    *TIMING_COLUMNS,
+]
 CHECKPOINT = "checkpoint.safetensors"
 # Config fields that may differ between a run and its resume (bookkeeping only).
 RESUMABLE_DIFFERENCES = {"checkpoint_every"}
@@ -207,31 +204,12 @@ def read_progress(path: str | Path) -> list[dict[str, Any]]:
 
 def _epoch_row(epoch: int, total_steps: int, rollout, stats: dict, alpha: float) -> dict[str, Any]:
     rets, lens = rollout.complete_returns(), rollout.complete_lengths()
-    have = len(rets) > 0
     return {
         "epoch": epoch,
         "total_steps": total_steps,
-        "ret_mean": float(rets.mean()) if have else None,
-        "ret_std": float(rets.std()) if have else None,
-        "ret_min": float(rets.min()) if have else None,
-        "ret_max": float(rets.max()) if have else None,
-        "ret_cvar": lower_tail_mean(rets, alpha) if have else None,
-        "len_mean": float(lens.mean()) if have else None,
+        **return_summary(rets, lens, alpha),
         "n_episodes": len(rets),
-        **{
-            k: stats.get(k)
-            for k in (
-                "eta",
-                "lam",
-                "beta",
-                "kl",
-                "entropy",
-                "loss_pi",
-                "loss_pg",
-                "loss_v",
-                "pi_iters",
-            )
-        },
+        **{k: stats.get(k) for k in ALGO_STAT_COLUMNS},
     }
 
 
