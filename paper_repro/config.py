@@ -11,7 +11,7 @@ import json
 import math
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from paper_repro.risk import check_alpha
@@ -324,6 +324,3 @@ def parse_set_args(pairs: list[str]) -> dict[str, str]:
 
 def dumps(cfg: BaseConfig) -> str:
     return json.dumps(config_to_dict(cfg), indent=2, sort_keys=True)
-
-
-_ = field  # re-exported for algorithm configs that need default factories

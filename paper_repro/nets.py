@@ -49,21 +49,6 @@ class GaussianActor(nn.Module):
         """log pi(a|s), summed over action dimensions. Shape (B,)."""
         return self.distribution(obs).log_prob(act).sum(-1)
 
-    @torch.no_grad()
-    def act(
-        self, obs: np.ndarray, generator: torch.Generator | None = None, deterministic: bool = False
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Sample actions for a batch of observations. Returns (actions (B, A), log-probs (B,))."""
-        o = torch.as_tensor(obs, dtype=torch.float32)
-        mu = self.mu_net(o)
-        std = torch.exp(self.log_std)
-        if deterministic:
-            a = mu
-        else:
-            a = mu + std * torch.randn(mu.shape, generator=generator)
-        logp = Normal(mu, std, validate_args=False).log_prob(a).sum(-1)
-        return a.numpy().astype(np.float64), logp.numpy().astype(np.float64)
-
 
 class FrozenGaussianPolicy:
     """A numpy copy of a GaussianActor for the rollout: same maths, ~6x less overhead per call.
