@@ -11,28 +11,10 @@ import pytest
 from scipy import stats
 
 from paper_repro import analysis as A
+from paper_repro.evaluate import COLUMNS
 
 # -- a synthetic results folder -------------------------------------------------------------------
-EVAL_COLUMNS = [
-    "run_dir",
-    "algo",
-    "env_id",
-    "seed",
-    "policy",
-    "disturbance",
-    "level",
-    "torso_mass",
-    "episodes",
-    "deterministic",
-    "eval_seed",
-    "alpha",
-    "ret_mean",
-    "ret_std",
-    "ret_min",
-    "ret_max",
-    "ret_cvar",
-    "len_mean",
-]
+EVAL_COLUMNS = COLUMNS  # exactly what paper_repro.evaluate writes
 GRIDS = {
     "mass": [0.5, 1.0, 2.0],
     "noise": [0.0, 0.1, 0.2],

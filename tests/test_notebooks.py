@@ -4,22 +4,14 @@ import json
 from pathlib import Path
 
 import pytest
+from test_analysis import EXPERIMENT_NOTEBOOKS
 
 from paper_repro.notebooks import declared_parameters, notebook_paths, run_notebook
 
 NOTEBOOKS = notebook_paths()
 
 
-EXPERIMENTS = [
-    "fig1_training_curves",
-    "table1_best_returns",
-    "fig2_mass",
-    "fig3_observation_noise",
-    "fig4_fgsm",
-    "fig5_strong_attacks",
-    "fig6_vfr_vs_robustness",
-    "claims",
-]
+EXPERIMENTS = EXPERIMENT_NOTEBOOKS
 
 
 def test_there_are_notebooks():

@@ -102,47 +102,26 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, algo):
         "checkpoint_every": 2,
     }
     steps = 600 * 6
-    train(
-        algo,
-        env_id="Hopper-v5",
-        seed=1,
-        total_steps=steps,
-        out=tmp_path / "full",
-        overrides=ov,
-        progress_bar=False,
-    )
-    # "Kill" after 3 epochs: the last checkpoint is at epoch 2, so epoch 3 is redone on resume.
-    train(
-        algo,
-        env_id="Hopper-v5",
-        seed=1,
-        total_steps=steps,
-        out=tmp_path / "cut",
-        overrides=ov,
-        progress_bar=False,
-        stop_after_epochs=3,
-    )
-    assert not (tmp_path / "cut" / "done.json").exists()
-    with pytest.raises(ValueError, match="--resume"):
-        train(
+
+    def run(out, **kw):
+        return train(
             algo,
             env_id="Hopper-v5",
             seed=1,
             total_steps=steps,
-            out=tmp_path / "cut",
+            out=tmp_path / out,
             overrides=ov,
             progress_bar=False,
+            **kw,
         )
-    train(
-        algo,
-        env_id="Hopper-v5",
-        seed=1,
-        total_steps=steps,
-        out=tmp_path / "cut",
-        overrides=ov,
-        progress_bar=False,
-        resume=True,
-    )
+
+    run("full")
+    # "Kill" after 3 epochs: the last checkpoint is at epoch 2, so epoch 3 is redone on resume.
+    run("cut", stop_after_epochs=3)
+    assert not (tmp_path / "cut" / "done.json").exists()
+    with pytest.raises(ValueError, match="--resume"):
+        run("cut")
+    run("cut", resume=True)
     full = comparable_progress(read_progress(tmp_path / "full" / "progress.csv"))
     cut = comparable_progress(read_progress(tmp_path / "cut" / "progress.csv"))
     assert cut == full
