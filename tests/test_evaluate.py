@@ -376,8 +376,9 @@ def test_cli_evaluate_and_risk(hopper_run, point_run, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_attacks_on_a_balancing_inverted_pendulum(tmp_path):
-    # ~70 s: PPO at its defaults balances the pendulum after 60k steps. Measured here (eps 0.1,
-    # 10 deterministic episodes): uniform 1000, MAD ~600, FGSM ~50, critic 1000. The critic attack
+    # ~70 s: PPO at its defaults balances the pendulum after 60k steps. Measured here (10
+    # deterministic episodes, eps 0.1 / 0.2): uniform 1000 / 801, MAD 601 / 103 (911 at 0.1 with a
+    # differently trained policy: 0.1 is too close to the edge), FGSM 48 / 11, critic 1000. The critic attack
     # does *not* hurt this task: V is almost flat on the balancing states (reward 1 per step), and
     # pushing the observation towards lower V makes the policy correct harder. Only MAD and FGSM
     # are asserted.
@@ -389,6 +390,6 @@ def test_attacks_on_a_balancing_inverted_pendulum(tmp_path):
         out=tmp_path,
         progress_bar=False,
     )
-    kw = dict(levels=[0.1], episodes=10, deterministic=True, progress=False)
+    kw = dict(levels=[0.2], episodes=10, deterministic=True, progress=False)
     rets = {d: evaluate_runs([tmp_path], d, **kw).ret_mean[0] for d in ("uniform", "mad", "fgsm")}
     assert rets["mad"] < 0.9 * rets["uniform"] and rets["fgsm"] < 0.5 * rets["uniform"], rets
