@@ -6,13 +6,15 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-from-lock
 PROFILE ?= smoke
 
-.PHONY: figures test test-slow lint lock bench clean-build
+.PHONY: venv figures test test-slow lint lock bench clean-build
 
 $(STAMP): environment-lock.txt pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -r environment-lock.txt
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
+
+venv: $(STAMP)
 
 figures: $(STAMP)
 	$(BIN)/paper-repro figures --profile $(PROFILE)
