@@ -508,6 +508,37 @@ def cvar_return_vs_value(
     }
 
 
+def _finite_horizon_instance(
+    rng: np.random.Generator,
+    i: int,
+    n_states: tuple[int, int],
+    n_actions: tuple[int, int],
+    horizons: tuple[int, ...],
+    gammas: tuple[float, ...],
+    atom_concentration: float,
+) -> tuple[tab.TabularMDP, int, int, int, float, bool]:
+    """The i-th random instance of Theorems 3 and 4: (mdp, S, A, H, gamma, atoms).
+
+    Odd instances have "atoms": rewards on the grid {-1, 0, 1} and rows of support 2, so the
+    return distribution has large atoms (where the definition of CVaR matters).
+    """
+    S = int(rng.integers(n_states[0], n_states[1] + 1))
+    A = int(rng.integers(n_actions[0], n_actions[1] + 1))
+    H = int(rng.choice(horizons))
+    gamma = float(rng.choice(gammas))
+    atoms = i % 2 == 1
+    mdp = tab.random_mdp(
+        S,
+        A,
+        gamma,
+        rng,
+        support=2 if atoms and S > 2 else None,
+        concentration=atom_concentration if atoms else 1.0,
+        reward_levels=3 if atoms else None,
+    )
+    return mdp, S, A, H, gamma, atoms
+
+
 def check_theorem3(
     n_instances: int = 60,
     seed: int = 0,
@@ -528,19 +559,8 @@ def check_theorem3(
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(int(n_instances)):
-        S = int(rng.integers(n_states[0], n_states[1] + 1))
-        A = int(rng.integers(n_actions[0], n_actions[1] + 1))
-        H = int(rng.choice(horizons))
-        gamma = float(rng.choice(gammas))
-        atoms = i % 2 == 1
-        mdp = tab.random_mdp(
-            S,
-            A,
-            gamma,
-            rng,
-            support=2 if atoms and S > 2 else None,
-            concentration=0.5 if atoms else 1.0,
-            reward_levels=3 if atoms else None,
+        mdp, S, A, H, gamma, atoms = _finite_horizon_instance(
+            rng, i, n_states, n_actions, horizons, gammas, atom_concentration=0.5
         )
         pi = tab.random_policy(S, A, rng, concentration=0.5 if atoms else 1.0)
         for alpha in alphas:
@@ -659,18 +679,8 @@ def check_theorem4(
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(int(n_instances)):
-        S = int(rng.integers(n_states[0], n_states[1] + 1))
-        A = int(rng.integers(n_actions[0], n_actions[1] + 1))
-        H = int(rng.choice(horizons))
-        gamma = float(rng.choice(gammas))
-        atoms = i % 2 == 1
-        mdp = tab.random_mdp(
-            S,
-            A,
-            gamma,
-            rng,
-            support=2 if atoms and S > 2 else None,
-            reward_levels=3 if atoms else None,
+        mdp, S, A, H, gamma, atoms = _finite_horizon_instance(
+            rng, i, n_states, n_actions, horizons, gammas, atom_concentration=1.0
         )
         dists = [
             tab.return_distribution(mdp, pi, H) for pi in tab.enumerate_deterministic_policies(S, A)

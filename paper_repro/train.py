@@ -347,7 +347,7 @@ def train(
                     f"epoch {epoch}: the environment returned NaN/inf rewards or observations; "
                     "training stopped. The last good checkpoint is kept in the run folder."
                 )
-            before = {k: v.detach().clone() for k, v in policy_tensors(algorithm).items()}
+            before = policy_tensors(algorithm)  # copies: the policy that collected this epoch
             batch = algorithm.prepare(rollout)
             # The critic fit needs only this batch: it runs beside the policy step and the next
             # rollout, which read only the actor (same numbers as running them in sequence).
