@@ -122,6 +122,50 @@ def project_training(env_id: str, algo: str, steps: int, all_cores: bool) -> flo
     return steps / wall
 
 
+def cpu_work_per_epoch(env_id: str, algo: str, epochs: int = 8) -> dict[str, Any]:
+    """CPU seconds per epoch of each part of training, run one after another (not pipelined).
+
+    ``time.process_time`` counts every thread of the process, so the physics threads are in.
+    However well the parts overlap, ``cores`` cores cannot train faster than
+    ``steps_per_epoch * cores / total`` steps/s: that bound is reported as ``steps_per_s``.
+    """
+    import torch
+
+    from paper_repro.config import make_config
+    from paper_repro.envs import make_env_batch
+    from paper_repro.rollout import collect_rollout
+    from paper_repro.train import build_algorithm
+
+    torch.set_num_threads(1)
+    cores = os.cpu_count() or 1
+    cfg = make_config(algo, {"env_id": env_id, "seed": 0, "physics_threads": cores})
+    envs = make_env_batch(
+        cfg.env_id, cfg.num_envs, cfg.seed, cfg.max_ep_len, cfg.env_backend, cfg.physics_threads
+    )
+    algorithm = build_algorithm(cfg, envs.spec)
+    gen = np.random.Generator(np.random.PCG64(0))
+    parts = {"rollout": 0.0, "advantages": 0.0, "policy_update": 0.0, "critic_fit": 0.0}
+    for epoch in range(epochs + 1):  # epoch 0 warms up and is not counted
+        t0 = time.process_time()
+        rollout = collect_rollout(algorithm.actor, envs, cfg.steps_per_env, gen)
+        t1 = time.process_time()
+        batch = algorithm.prepare(rollout)
+        t2 = time.process_time()
+        algorithm.update_policy(rollout, batch)
+        t3 = time.process_time()
+        algorithm.fit_value(batch)
+        t4 = time.process_time()
+        if epoch:
+            for k, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                parts[k] += dt / epochs
+    envs.close()
+    total = sum(parts.values())
+    return {
+        "steps_per_s": cfg.steps_per_epoch * cores / total,
+        "cpu_s_per_epoch": {**parts, "total": total},
+    }
+
+
 # -- Stable-Baselines3 ----------------------------------------------------------------------
 def sb3_ppo(env_id: str, steps: int, spinningup_like: bool) -> float:
     import gymnasium as gym
@@ -163,10 +207,12 @@ def _measure(job: tuple[str, dict]) -> dict[str, Any]:
         "gymnasium_1env": gymnasium_single_env,
         "project": project_training,
         "sb3_ppo": sb3_ppo,
+        "cpu_work": cpu_work_per_epoch,
     }[name]
     t = time.perf_counter()
-    rate = fn(**kw)
-    return {"steps_per_s": rate, "peak_rss_mib": _peak_rss_mib(), "wall_s": time.perf_counter() - t}
+    out = fn(**kw)
+    extra = out if isinstance(out, dict) else {"steps_per_s": out}
+    return {**extra, "peak_rss_mib": _peak_rss_mib(), "wall_s": time.perf_counter() - t}
 
 
 def _child(job: tuple[str, dict], queue) -> None:
@@ -233,6 +279,13 @@ def run(
                         {"env_id": env_id, "algo": algo, "steps": steps, "all_cores": all_cores},
                     )
                 )
+            jobs.append(
+                (
+                    f"bound from {algo}'s CPU work, all cores",
+                    "cpu_work",
+                    {"env_id": env_id, "algo": algo},
+                )
+            )
         if include_sb3 and sb3_available():
             jobs.append(
                 (
@@ -267,6 +320,9 @@ def run(
             ratios[f"{algo} all cores / {algo} 1 core"] = (
                 mine / rows[f"project {algo}, 1 core"]["steps_per_s"]
             )
+            bound = rows[f"bound from {algo}'s CPU work, all cores"]["steps_per_s"]
+            ratios[f"{algo} CPU-work bound / physics all cores"] = bound / limit
+            ratios[f"{algo} all cores / its CPU-work bound"] = mine / bound
         results["envs"][env_id] = {"rows": rows, "ratios": ratios}
         print_table(env_id, rows, ratios)
     if out:
@@ -282,5 +338,9 @@ def print_table(env_id: str, rows: dict[str, dict], ratios: dict[str, float]) ->
     print(f"  {'measurement':34s} {'steps/s':>10s} {'peak MiB':>9s}")
     for label, r in rows.items():
         print(f"  {label:34s} {r['steps_per_s']:10.0f} {r['peak_rss_mib']:9.0f}")
+    for label, r in rows.items():
+        if "cpu_s_per_epoch" in r:
+            parts = ", ".join(f"{k} {v:.3f}" for k, v in r["cpu_s_per_epoch"].items())
+            print(f"  CPU s/epoch behind '{label}': {parts}")
     for k, v in ratios.items():
         print(f"  ratio {k:44s} {v:6.2f}")

@@ -75,6 +75,14 @@ class ThreadedMujocoBatch:
         # Offsets of qpos and qvel inside the full-physics state: [time, qpos, qvel, ...].
         self._qpos = slice(1, 1 + nq)
         self._qvel = slice(1 + nq, 1 + nq + nv)
+        self._x = 1  # qpos[0], the forward position
+        skip = 2 if self.kind == "swimmer" else 1
+        self._obs_slice = slice(1 + skip, 1 + nq + nv)
+        self._vel_in_obs = slice(nq - skip, nq - skip + nv)
+        self._clip_vel = self.kind in ("hopper", "walker2d")
+        self._state_checked = slice(1 + 2, 1 + nq + nv)
+        self._has_health = self.kind in ("hopper", "walker2d")
+        self._models = [self.model] * num_envs
         self.state = np.zeros((num_envs, self.nstate))
         self._out = np.zeros((num_envs, self.frame_skip, self.nstate))
         self._ctrl = np.zeros((num_envs, self.frame_skip, self.model.nu))
@@ -116,29 +124,36 @@ class ThreadedMujocoBatch:
         return self._observe(self.state[i : i + 1])[0]
 
     # -- stepping ------------------------------------------------------------------------------
+    # The per-step Python work is kept to a few whole-batch numpy calls: at 4 copies, each extra
+    # call costs about as much as 10% of a Hopper physics step.
     def _observe(self, state: np.ndarray) -> np.ndarray:
-        qpos, qvel = state[:, self._qpos], state[:, self._qvel]
-        skip = 2 if self.kind == "swimmer" else 1
-        vel = np.clip(qvel, -10.0, 10.0) if self.kind in ("hopper", "walker2d") else qvel
-        return np.concatenate([qpos[:, skip:], vel], axis=1)
+        # qpos[skip:] and qvel are contiguous in the full-physics state.
+        obs = state[:, self._obs_slice].copy()
+        if self._clip_vel:
+            vel = obs[:, self._vel_in_obs]
+            np.minimum(np.maximum(vel, -10.0, out=vel), 10.0, out=vel)
+        return obs
 
-    def _healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    def _healthy(self, state: np.ndarray) -> np.ndarray:
+        qpos = state[:, self._qpos]
         z, angle = qpos[:, 1], qpos[:, 2]
         ok = (self.z_range[0] < z) & (z < self.z_range[1])
         ok &= (self.angle_range[0] < angle) & (angle < self.angle_range[1])
         if self.state_range is not None:
-            sv = np.concatenate([qpos, qvel], axis=1)[:, 2:]
-            ok &= np.all((self.state_range[0] < sv) & (sv < self.state_range[1]), axis=1)
+            sv = state[:, self._state_checked]  # concat(qpos, qvel)[2:]
+            ok &= ((self.state_range[0] < sv) & (sv < self.state_range[1])).all(axis=1)
         return ok
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every copy. Returns next_obs (E, obs), reward (E,), terminated (E,), truncated (E,)."""
         # Gymnasium receives float32 actions (the action space's dtype): use the same numbers.
-        act = np.clip(actions, self.spec.act_low, self.spec.act_high).astype(np.float32)
+        act = np.minimum(np.maximum(actions, self.spec.act_low), self.spec.act_high).astype(
+            np.float32
+        )
         self._ctrl[:] = act[:, None, :]
-        x_before = self.state[:, self._qpos][:, 0].copy()
+        x_before = self.state[:, self._x].copy()
         self._pool.rollout(
-            [self.model] * self.num_envs,
+            self._models,
             self._datas,
             self.state,
             self._ctrl,
@@ -146,24 +161,23 @@ class ThreadedMujocoBatch:
             state=self._out,
             skip_checks=True,
         )
-        self.state[:] = self._out[:, -1]
-        qpos, qvel = self.state[:, self._qpos], self.state[:, self._qvel]
-        x_vel = (qpos[:, 0] - x_before) / self.dt
-        ctrl_cost = self.ctrl_w * np.sum(np.square(act), axis=1, dtype=np.float32)
+        state = self.state
+        state[:] = self._out[:, -1]
+        x_vel = (state[:, self._x] - x_before) / self.dt
+        ctrl_cost = self.ctrl_w * np.add.reduce(np.square(act), axis=1, dtype=np.float32)
         reward = self.forward_w * x_vel - ctrl_cost
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        if self.kind in ("hopper", "walker2d"):
-            healthy = self._healthy(qpos, qvel)
-            reward = reward + healthy * self.healthy_reward
-            if self.terminate_unhealthy:
-                terminated = ~healthy
+        if self._has_health:
+            healthy = self._healthy(state)
+            reward += healthy * self.healthy_reward
+            terminated = ~healthy if self.terminate_unhealthy else np.zeros_like(healthy)
+        else:
+            terminated = np.zeros(self.num_envs, dtype=bool)
         self._elapsed += 1
-        truncated = (
-            (self._elapsed >= self.time_limit) & ~terminated
-            if self.time_limit
-            else np.zeros_like(terminated)
-        )
-        return self._observe(self.state), reward, terminated, truncated
+        if self.time_limit:
+            truncated = (self._elapsed >= self.time_limit) & ~terminated
+        else:
+            truncated = np.zeros_like(terminated)
+        return self._observe(state), reward, terminated, truncated
 
     # -- random state (exact resume) -----------------------------------------------------------
     def rng_states(self) -> list[dict]:
