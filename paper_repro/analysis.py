@@ -57,6 +57,7 @@ Definitions used throughout (the notebooks repeat them):
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -319,6 +320,58 @@ def list_runs(
         )
     df = pd.DataFrame(rows, columns=RUN_COLUMNS)
     return order_rows(filter_runs(df, envs, algos))
+
+
+COMPUTE_COLUMNS = ["env_id", "algo", "runs", "steps", "train_hours", "eval_hours", "sps_median"]
+
+
+def compute_table(results: str | os.PathLike) -> pd.DataFrame:
+    """Compute spent on the finished runs, per (env, algorithm) (:data:`COMPUTE_COLUMNS`).
+
+    ``train_hours``: the summed training wall time of the runs (the last ``time`` of each
+    ``progress.csv``, which counts resumed parts and not the pauses); ``sps_median``: the median
+    over runs of steps / training wall time; ``eval_hours``: the evaluation wall time the sweep
+    manifest recorded (NaN where it has none). Wall times overlap when jobs ran in parallel.
+    """
+    results = Path(results)
+    runs = list_runs(results)
+    runs = runs[runs["done"]]
+    if runs.empty:
+        return pd.DataFrame(columns=COMPUTE_COLUMNS)
+    eval_s = {
+        e.get("run_dir"): e.get("eval_seconds")
+        for e in load_manifest(results).get("jobs", [])
+        if e.get("eval_seconds") is not None
+    }
+    rows = []
+    for r in runs.itertuples():
+        with open(results / r.run_dir / "progress.csv", newline="") as f:
+            progress = list(csv.DictReader(f))
+        last = progress[-1] if progress else None
+        wall = float(last["time"]) if last and last.get("time") else math.nan
+        rows.append(
+            {
+                "env_id": r.env_id,
+                "algo": r.algo,
+                "steps": int(r.total_steps),
+                "train_s": wall,
+                "eval_s": eval_s.get(r.run_dir, math.nan),
+            }
+        )
+    df = pd.DataFrame(rows)
+    df["sps"] = df["steps"] / df["train_s"]
+    out = (
+        df.groupby(["env_id", "algo"], sort=False)
+        .agg(
+            runs=("steps", "size"),
+            steps=("steps", "sum"),
+            train_hours=("train_s", lambda x: x.sum() / 3600.0),
+            eval_hours=("eval_s", lambda x: x.sum(min_count=1) / 3600.0),
+            sps_median=("sps", "median"),
+        )
+        .reset_index()
+    )
+    return order_rows(out)[COMPUTE_COLUMNS]
 
 
 def order_rows(df: pd.DataFrame, extra: Sequence[str] = ()) -> pd.DataFrame:

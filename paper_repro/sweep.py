@@ -443,6 +443,11 @@ def _run_sweep(
     needs_eval = bool(prof.evaluations) or prof.risk is not None
     manifest_path = results / "manifest.json"
 
+    # Timings of stages run by earlier sweeps stay in the manifest while their output does.
+    try:
+        earlier = {e["id"]: e for e in read_json(manifest_path).get("jobs", [])}
+    except (OSError, ValueError, KeyError, TypeError):
+        earlier = {}
     entries: dict[str, dict[str, Any]] = {}
     for j in all_jobs:
         run_dir = j.run_dir(results)
@@ -456,6 +461,11 @@ def _run_sweep(
             "error": None,
             "ran": [],  # stages run by this sweep ([] = skipped: complete already)
         }
+        state, before = entries[j.key]["state"], earlier.get(j.key, {})
+        kept = {"trained": ("train_seconds",), "evaluated": ("train_seconds", "eval_seconds")}
+        for k in kept.get(state, ()):
+            if k in before:
+                entries[j.key][k] = before[k]
     states = {k: e["state"] for k, e in entries.items()}
     manifest: dict[str, Any] = {
         "profile": prof.name,

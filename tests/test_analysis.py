@@ -377,6 +377,44 @@ def test_list_runs(results):
         A.list_runs(results, algos="cppo")
 
 
+def test_compute_table_sums_wall_time_and_steps(tmp_path):
+    # Three finished runs with known training times, one unfinished (not counted), and
+    # evaluation times for two of the finished ones.
+    runs = {  # (algo, seed): (train seconds, eval seconds or None)
+        ("ppo", 0): (100.0, 30.0),
+        ("ppo", 1): (300.0, None),
+        ("cppo", 0): (200.0, 50.0),
+    }
+    jobs = []
+    for (algo, seed), (train_s, eval_s) in [*runs.items(), (("cppo", 1), (999.0, None))]:
+        rd = tmp_path / "runs" / algo / "Hopper-v5" / f"seed{seed}"
+        rd.mkdir(parents=True)
+        cfg = {"algo": algo, "env_id": "Hopper-v5", "seed": seed}
+        (rd / "config.json").write_text(
+            json.dumps({**cfg, "steps_per_epoch": 50, "total_steps": 100})
+        )
+        (rd / "progress.csv").write_text(
+            f"epoch,total_steps,time\n0,50,{train_s / 3}\n1,100,{train_s}\n"
+        )
+        if (algo, seed) in runs:
+            (rd / "done.json").write_text(json.dumps({"best_ret_mean": 1.0}))
+        job = {"id": f"{algo}/Hopper-v5/seed{seed}", "run_dir": f"runs/{algo}/Hopper-v5/seed{seed}"}
+        if eval_s is not None:
+            job["eval_seconds"] = eval_s
+        jobs.append(job)
+    (tmp_path / "manifest.json").write_text(json.dumps({"profile": "x", "jobs": jobs}))
+
+    t = A.compute_table(tmp_path).set_index("algo")
+    assert list(t.columns) == [c for c in A.COMPUTE_COLUMNS if c != "algo"]
+    assert t.loc["ppo", "runs"] == 2 and t.loc["cppo", "runs"] == 1
+    assert t.loc["ppo", "steps"] == 200
+    assert t.loc["ppo", "train_hours"] == pytest.approx(400.0 / 3600)
+    assert t.loc["ppo", "eval_hours"] == pytest.approx(30.0 / 3600)  # the run without one: skipped
+    assert t.loc["ppo", "sps_median"] == pytest.approx(np.median([100 / 100.0, 100 / 300.0]))
+    assert t.loc["cppo", "train_hours"] == pytest.approx(200.0 / 3600)
+    assert A.compute_table(tmp_path / "nothing").empty
+
+
 def test_load_progress_and_curves(results):
     prog = A.load_progress(results)
     assert len(prog) == 18 * 10 + 5

@@ -277,6 +277,13 @@ def test_smoke_profile_end_to_end_local_then_everything_is_skipped(tmp_path):
     again = sweep("smoke", results=tmp_path, progress=False)
     assert again.ok
     assert all(j["ran"] == [] for j in manifest(tmp_path)["jobs"])
+    # The timings of the first sweep's stages are kept by the sweep that skipped them.
+    for first, second in zip(m["jobs"], manifest(tmp_path)["jobs"], strict=True):
+        assert first["train_seconds"] > 0 and first["eval_seconds"] > 0
+        assert (second["train_seconds"], second["eval_seconds"]) == (
+            first["train_seconds"],
+            first["eval_seconds"],
+        )
     assert mtimes(tmp_path) == before  # nothing retrained or re-evaluated
     for k, df in tables(tmp_path).items():
         pd.testing.assert_frame_equal(df, before_tables[k])
