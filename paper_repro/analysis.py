@@ -423,6 +423,47 @@ def load_progress(
     return order_rows(pd.concat(frames, ignore_index=True), extra=["epoch"])
 
 
+LAGRANGIAN_ALGOS = ("cppo", "pg-cmdp")
+
+
+def multiplier_diagnostics(
+    progress: pd.DataFrame, algos: Sequence[str] = LAGRANGIAN_ALGOS
+) -> pd.DataFrame:
+    """Whether eta and lambda of the CVaR Lagrangian behaved, one row per run.
+
+    ``progress``: :func:`load_progress`'s frame. For the algorithms of ``algos`` (those whose
+    ``eta`` is the Rockafellar-Uryasev variable, which should track the (1 - alpha) quantile of
+    the returns): ``lam_first``/``lam_final``/``lam_max``; ``eta_outside`` -- the fraction of
+    epochs whose eta lies outside [ret_min, ret_max] of that epoch's returns (a quantile never
+    does); ``eta_abs_max``. cppo-code's ``eta`` is its nu, not a quantile, so it is not listed.
+    """
+    cols = ["algo", "env_id", "seed", "epochs", "lam_first", "lam_final", "lam_max"]
+    cols += ["eta_outside", "eta_abs_max"]
+    need = {"eta", "lam", "ret_min", "ret_max"}
+    if progress.empty or not need <= set(progress.columns):
+        return pd.DataFrame(columns=cols)
+    rows = []
+    sub = progress[progress["algo"].isin(algos)]
+    for (algo, env_id, seed), g in sub.groupby(["algo", "env_id", "seed"], sort=False):
+        g = g.sort_values("epoch")
+        has = g["ret_min"].notna() & g["eta"].notna()
+        eta, lo, hi = g.loc[has, "eta"], g.loc[has, "ret_min"], g.loc[has, "ret_max"]
+        rows.append(
+            {
+                "algo": algo,
+                "env_id": env_id,
+                "seed": int(seed),
+                "epochs": len(g),
+                "lam_first": float(g["lam"].iloc[0]),
+                "lam_final": float(g["lam"].iloc[-1]),
+                "lam_max": float(g["lam"].max()),
+                "eta_outside": float(((eta < lo) | (eta > hi)).mean()) if has.any() else math.nan,
+                "eta_abs_max": float(g["eta"].abs().max()),
+            }
+        )
+    return order_rows(pd.DataFrame(rows, columns=cols))
+
+
 def load_best(
     results: str | os.PathLike,
     envs: Sequence[str] | None = None,

@@ -415,6 +415,33 @@ def test_compute_table_sums_wall_time_and_steps(tmp_path):
     assert A.compute_table(tmp_path / "nothing").empty
 
 
+def test_multiplier_diagnostics_flag_an_eta_outside_the_returns():
+    rows = []
+    for seed, etas in [(0, [5.0, 6.0, 7.0, 8.0]), (1, [5.0, -900.0, 7.0, 4000.0])]:
+        for ep, eta in enumerate(etas):
+            rows.append(
+                {
+                    "algo": "cppo",
+                    "env_id": "Hopper-v5",
+                    "seed": seed,
+                    "epoch": ep,
+                    "ret_min": 1.0,
+                    "ret_max": 100.0,
+                    "eta": eta,
+                    "lam": 0.5 * 3**ep,
+                }
+            )
+    rows.append({**rows[0], "algo": "cppo-code", "eta": -1e6})  # nu: not a quantile, not listed
+    rows.append({**rows[0], "epoch": 4, "ret_min": np.nan, "ret_max": np.nan})  # no episode
+    d = A.multiplier_diagnostics(pd.DataFrame(rows)).set_index("seed")
+    assert list(d["algo"]) == ["cppo", "cppo"]
+    assert d.loc[0, "eta_outside"] == 0.0 and d.loc[1, "eta_outside"] == 0.5
+    assert d.loc[1, "eta_abs_max"] == 4000.0
+    assert d.loc[0, "lam_first"] == 0.5 and d.loc[0, "lam_max"] == 0.5 * 27
+    assert d.loc[0, "epochs"] == 5 and d.loc[0, "lam_final"] == 0.5  # the epoch-4 row's lambda
+    assert A.multiplier_diagnostics(pd.DataFrame({"algo": ["ppo"]})).empty
+
+
 def test_load_progress_and_curves(results):
     prog = A.load_progress(results)
     assert len(prog) == 18 * 10 + 5
