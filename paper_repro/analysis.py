@@ -57,7 +57,6 @@ Definitions used throughout (the notebooks repeat them):
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -343,21 +342,20 @@ def compute_table(results: str | os.PathLike) -> pd.DataFrame:
         for e in load_manifest(results).get("jobs", [])
         if e.get("eval_seconds") is not None
     }
-    rows = []
-    for r in runs.itertuples():
-        with open(results / r.run_dir / "progress.csv", newline="") as f:
-            progress = list(csv.DictReader(f))
-        last = progress[-1] if progress else None
-        wall = float(last["time"]) if last and last.get("time") else math.nan
-        rows.append(
-            {
-                "env_id": r.env_id,
-                "algo": r.algo,
-                "steps": int(r.total_steps),
-                "train_s": wall,
-                "eval_s": eval_s.get(r.run_dir, math.nan),
-            }
-        )
+    progress = load_progress(results, finished_only=True)
+    wall = (
+        progress.groupby("run_dir")["time"].last() if "time" in progress else pd.Series(dtype=float)
+    )
+    rows = [
+        {
+            "env_id": r.env_id,
+            "algo": r.algo,
+            "steps": int(r.total_steps),
+            "train_s": float(wall.get(r.run_dir, math.nan)),
+            "eval_s": eval_s.get(r.run_dir, math.nan),
+        }
+        for r in runs.itertuples()
+    ]
     df = pd.DataFrame(rows)
     df["sps"] = df["steps"] / df["train_s"]
     out = (
