@@ -47,6 +47,8 @@ from paper_repro.profiles import Job, Profile, load_profile
 
 STATES = ("pending", "trained", "evaluated", "failed")
 EXECUTORS = ("local", "ray")
+# Per state on disk, the timings of earlier sweeps that still describe the files there.
+_KEPT_TIMINGS = {"trained": ("train_seconds",), "evaluated": ("train_seconds", "eval_seconds")}
 
 
 # -- what a worker runs -------------------------------------------------------------------------
@@ -462,8 +464,7 @@ def _run_sweep(
             "ran": [],  # stages run by this sweep ([] = skipped: complete already)
         }
         state, before = entries[j.key]["state"], earlier.get(j.key, {})
-        kept = {"trained": ("train_seconds",), "evaluated": ("train_seconds", "eval_seconds")}
-        for k in kept.get(state, ()):
+        for k in _KEPT_TIMINGS.get(state, ()):
             if k in before:
                 entries[j.key][k] = before[k]
     states = {k: e["state"] for k, e in entries.items()}
