@@ -1393,6 +1393,60 @@ def verdict_counts(claims: pd.DataFrame) -> dict[str, int]:
     return {str(k): int(v) for k, v in claims["verdict"].value_counts().items()}
 
 
+VERDICT_SYMBOL = {"holds": "✓", "does not hold": "✗", "undecided": "?", "no data": ""}
+CLAIM_OVERVIEW_KEYS = ("section", "claim", "disturbance", "metric", "target", "baseline")
+
+
+def claims_overview(claims: pd.DataFrame) -> pd.DataFrame:
+    """One row per comparison, one column per task (``all`` last): the verdict at a glance.
+
+    A row is a (section, claim, disturbance, metric, target, baseline); a cell is the verdict's
+    symbol (✓ holds, ✗ does not hold, ? undecided) followed by P(better), or by the IQM for
+    ``degrades`` rows, whose evidence is not a probability. Tasks a comparison has no data for
+    are left empty. This is the "verdict per claim" of the README's Results.
+    """
+    keys = list(CLAIM_OVERVIEW_KEYS)
+    if claims.empty:
+        return pd.DataFrame(columns=keys)
+    envs = sorted_envs(claims.loc[claims["env"] != "all", "env"])
+    cols = envs + (["all"] if (claims["env"] == "all").any() else [])
+
+    def cell(r: pd.Series) -> str:
+        sym = VERDICT_SYMBOL.get(str(r["verdict"]), "?")
+        if r["claim"] == "degrades":
+            v = float(r["iqm_target"])
+            return f"{sym} IQM {v:.0f}" if np.isfinite(v) else sym
+        v = float(r["poi"])
+        return f"{sym} {v:.2f}" if np.isfinite(v) else sym
+
+    cells = claims.assign(cell=claims.apply(cell, axis=1))
+    wide = cells.pivot_table(index=keys, columns="env", values="cell", aggfunc="first", sort=False)
+    wide = wide.reindex(columns=cols).fillna("")
+    wide.columns.name = None
+    order = list(dict.fromkeys(map(tuple, claims[keys].to_numpy())))
+    return wide.reindex(pd.MultiIndex.from_tuples(order, names=keys)).reset_index()
+
+
+def claims_overview_markdown(overview: pd.DataFrame, title: str = "") -> str:
+    """:func:`claims_overview` as markdown, with the comparison in one readable column."""
+    if overview.empty:
+        return f"{title}\n\n(no claims)" if title else "(no claims)"
+    envs = [c for c in overview.columns if c not in CLAIM_OVERVIEW_KEYS]
+    what = [
+        (c if d in ("none", c) else f"{c} ({d})") + f": {m}, " + (f"{t} vs {b}" if b else t)
+        for c, d, m, t, b in overview[list(CLAIM_OVERVIEW_KEYS[1:])].to_numpy()
+    ]
+    table = pd.concat(
+        [
+            pd.DataFrame({"section": overview["section"], "comparison": what}),
+            overview[envs].reset_index(drop=True),
+        ],
+        axis=1,
+    )
+    head = f"{title}\n\n" if title else ""
+    return head + markdown_table(table)
+
+
 def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
     """The verdict table as markdown: one line per claim row, intervals as '[lo, hi]'."""
 

@@ -641,6 +641,21 @@ def test_claims_with_six_seeds_hold(tmp_path):
     assert list(allc.columns) == A.CLAIM_COLUMNS
     counts = A.verdict_counts(allc)
     assert counts["holds"] == (allc["verdict"] == "holds").sum() >= len(allc) - 2
+    ov = A.claims_overview(pd.concat([allc, rev], ignore_index=True))
+    envs = A.sorted_envs(["Hopper-v5", "Swimmer-v5"])
+    assert list(ov.columns) == [*A.CLAIM_OVERVIEW_KEYS, *envs, "all"]
+    assert len(ov) == len(allc[allc["env"] != "all"]) // 2 + len(rev) // 3
+    cppo_ppo = ov[(ov["claim"] == "return") & (ov["target"] == "cppo") & (ov["baseline"] == "ppo")]
+    assert len(cppo_ppo) == 2 and cppo_ppo["all"].str.startswith("✓ ").all()
+    ppo_cppo = ov[(ov["target"] == "ppo") & (ov["baseline"] == "cppo")]
+    assert ppo_cppo[["Hopper-v5", "Swimmer-v5", "all"]].map(lambda c: c.startswith("✗")).all(None)
+    # robustness rows have no pooled "all" comparison; degrades shows an IQM, not a P
+    assert (ov.loc[ov["claim"] == "mass", "all"] == "").all()
+    assert ov.loc[ov["claim"] == "degrades", "Hopper-v5"].str.match(r"✓ IQM \d+").all()
+    md = A.claims_overview_markdown(ov, "T")
+    assert md.startswith(f"T\n\n| section | comparison | {' | '.join(envs)} | all |")
+    assert "| 5.3 | mass: drop, cppo vs ppo |" in md
+    assert "degrades (noise): drop, all algorithms" in md
 
 
 # -- the notebooks --------------------------------------------------------------------------------
@@ -689,6 +704,8 @@ def test_experiment_notebook_runs_on_synthetic_results(name, results, tmp_path):
     assert summary["parameters"]["profile"] == "synthetic"
     if name == "claims":
         assert (figures / "claims.md").read_text().count("\n") > 10
+        overview = (figures / "claims_overview.md").read_text()
+        assert "| section | comparison |" in overview and "? " in overview
         table = pd.read_csv(figures / "claims.csv")
         assert list(table.columns) == A.CLAIM_COLUMNS
         # 3 seeds per task: no per-task verdict is possible (exact p >= 0.1)
