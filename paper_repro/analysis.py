@@ -671,6 +671,13 @@ def best_in_column(table: pd.DataFrame, col: str = "env", value: str = "mean") -
     return out
 
 
+def seeds_label(counts: Sequence[int]) -> str:
+    """'5 seeds', '1 seed', or '4-5 seeds' when the tasks of a row differ; 0 (no run) is ignored."""
+    have = [int(c) for c in counts if c]
+    lo, hi = (min(have), max(have)) if have else (0, 0)
+    return f"{lo}-{hi} seeds" if lo != hi else f"{hi} seed{'' if hi == 1 else 's'}"
+
+
 def format_mean_std(mean: float, std: float, digits: int = 1) -> str:
     """'3144.6 ± 158.4' ('3144.6 ± –' if std is NaN, '–' if mean is NaN)."""
     if mean is None or not np.isfinite(mean):

@@ -582,6 +582,13 @@ def _robust(results: Path) -> pd.DataFrame:
     )
 
 
+def test_seeds_label_gives_the_range_when_tasks_differ():
+    assert A.seeds_label([5, 5]) == "5 seeds"
+    assert A.seeds_label([4, 5, 0]) == "4-5 seeds"  # 0: the task has no run of this algorithm
+    assert A.seeds_label([1]) == "1 seed"
+    assert A.seeds_label([0, 0]) == "0 seeds"
+
+
 def test_claims_with_three_seeds_are_undecided(results):
     best = A.load_best(results)
     ret = A.return_claims(best, n_boot=500)
