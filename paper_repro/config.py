@@ -38,7 +38,8 @@ class BaseConfig:
     torch_threads: int = 1  # intra-op threads; 1 keeps runs deterministic and cores free
     checkpoint_every: int = 10  # epochs between checkpoints (and at the end)
     # "auto": the threaded MuJoCo backend (paper_repro.fastenv) for Hopper, Walker2d, HalfCheetah
-    # and Swimmer -v5, Gymnasium for everything else; or force "gymnasium" / "threaded".
+    # and Swimmer -v5, the lean one (Gymnasium's numbers bit for bit) for Ant-v5, Gymnasium for
+    # everything else; or force "gymnasium" / "threaded".
     env_backend: str = "auto"
     physics_threads: int = 2  # threads of the threaded backend
     # Fit the critic of epoch k while epoch k+1 is collected: the next actions depend only on the

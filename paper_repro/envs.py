@@ -136,11 +136,17 @@ def make_env_batch(
     backend: str = "auto",
     physics_threads: int = 2,
 ):
-    """E copies of ``env_id``: the threaded MuJoCo backend where it exists (``auto``), else Gymnasium."""
+    """E copies of ``env_id``: a fast MuJoCo backend where one exists (``auto``: threaded for
+    Hopper, Walker2d, HalfCheetah and Swimmer, lean for Ant; :mod:`paper_repro.fastenv`), else
+    Gymnasium."""
     from paper_repro import fastenv
 
-    if backend == "threaded" or (backend == "auto" and fastenv.supports(env_id)):
+    if backend == "threaded":
         return fastenv.ThreadedMujocoBatch(
+            env_id, num_envs, seed, max_episode_steps, nthread=physics_threads
+        )
+    if backend == "auto" and fastenv.supports(env_id):
+        return fastenv.make_fast_batch(
             env_id, num_envs, seed, max_episode_steps, nthread=physics_threads
         )
     if backend not in ("auto", "gymnasium"):

@@ -1,4 +1,4 @@
-"""A batched, threaded MuJoCo backend for the paper's locomotion tasks (training throughput).
+"""Fast MuJoCo backends for the paper's locomotion tasks (training throughput).
 
 ``ThreadedMujocoBatch`` steps E copies of Hopper/Walker2d/HalfCheetah/Swimmer ``-v5`` with
 ``mujoco.rollout`` (C threads, no GIL), and computes observations, rewards and terminations for
@@ -9,7 +9,15 @@ step for step (``tests/test_fastenv.py``). Observations agree to ~1e-9: MuJoCo's
 start is not carried between steps by ``mujoco.rollout``, which changes results at the level of
 the solver tolerance.
 
-Other env ids (Ant, any custom env) use the Gymnasium path (:class:`paper_repro.envs.EnvBatch`).
+``LeanMujocoBatch`` is for Ant-v5, whose observation holds the external contact forces
+(``cfrc_ext``) that ``mujoco.rollout`` does not return: each copy keeps its own ``MjData`` and is
+stepped exactly as Gymnasium's ``MujocoEnv`` steps it, with Ant-v5's observation, reward and
+termination written out with the same operations in the same order, so its numbers are
+Gymnasium's bit for bit (warm start included). It saves Gymnasium's per-step Python (the wrapper
+chain, the info dict, named body access, the state vector built twice), about a third of an Ant
+step here; the physics (RK4, 5 substeps) is the rest.
+
+Other env ids (any custom env) use the Gymnasium path (:class:`paper_repro.envs.EnvBatch`).
 """
 
 from __future__ import annotations
@@ -28,13 +36,52 @@ SUPPORTED = {
     "HalfCheetah-v5": "halfcheetah",
     "Swimmer-v5": "swimmer",
 }
+# Stepped copy by copy (their observation needs MjData fields beyond the physics state).
+LEAN_SUPPORTED = ("Ant-v5",)
 
 
 def supports(env_id: str) -> bool:
-    return env_id in SUPPORTED
+    return env_id in SUPPORTED or env_id in LEAN_SUPPORTED
 
 
-class ThreadedMujocoBatch:
+def make_fast_batch(
+    env_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None, nthread: int = 2
+) -> ThreadedMujocoBatch | LeanMujocoBatch:
+    """The fast backend of ``env_id`` (see :func:`supports`)."""
+    if env_id in LEAN_SUPPORTED:
+        return LeanMujocoBatch(env_id, num_envs, seed, max_episode_steps)
+    return ThreadedMujocoBatch(env_id, num_envs, seed, max_episode_steps, nthread=nthread)
+
+
+class _SeededCopies:
+    """Per-copy reset generators seeded as :class:`paper_repro.envs.EnvBatch` seeds Gymnasium:
+    copy i gets ``seed * 1000 + i`` at the first ``reset_all``; their states save and restore."""
+
+    num_envs: int
+    _seed: int
+
+    def _init_rngs(self) -> None:
+        self._rngs = [seeding.np_random(self._seed * 1000 + i)[0] for i in range(self.num_envs)]
+
+    def _seed_once(self) -> None:
+        if not self._seeded:
+            self._init_rngs()
+            self._seeded = True
+
+    def rng_states(self) -> list[dict]:
+        return [r.bit_generator.state for r in self._rngs]
+
+    def set_rng_states(self, states: list[dict]) -> None:
+        if len(states) != self.num_envs:
+            raise ValueError(
+                f"checkpoint has {len(states)} env states, this batch has {self.num_envs}"
+            )
+        for r, st in zip(self._rngs, states, strict=True):
+            r.bit_generator.state = st
+        self._seeded = True
+
+
+class ThreadedMujocoBatch(_SeededCopies):
     """E copies of one MuJoCo task stepped by ``mujoco.rollout`` threads; same API as EnvBatch."""
 
     def __init__(
@@ -90,10 +137,9 @@ class ThreadedMujocoBatch:
         self._scratch = mujoco.MjData(self.model)
         self._pool = mj_rollout.Rollout(nthread=nthread)
         self._pool.__enter__()
-        self._rngs = [seeding.np_random(seed * 1000 + i)[0] for i in range(num_envs)]
+        self._seed, self._seeded = seed, False
+        self._init_rngs()
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
-        self._seeded = False
-        self._seed = seed
 
     # -- resets ------------------------------------------------------------------------------
     def _reset_state(self, i: int) -> None:
@@ -112,9 +158,7 @@ class ThreadedMujocoBatch:
         self._elapsed[i] = 0
 
     def reset_all(self) -> np.ndarray:
-        if not self._seeded:
-            self._rngs = [seeding.np_random(self._seed * 1000 + i)[0] for i in range(self.num_envs)]
-            self._seeded = True
+        self._seed_once()
         for i in range(self.num_envs):
             self._reset_state(i)
         return self._observe(self.state)
@@ -179,21 +223,115 @@ class ThreadedMujocoBatch:
             truncated = np.zeros_like(terminated)
         return self._observe(state), reward, terminated, truncated
 
-    # -- random state (exact resume) -----------------------------------------------------------
-    def rng_states(self) -> list[dict]:
-        return [r.bit_generator.state for r in self._rngs]
-
-    def set_rng_states(self, states: list[dict]) -> None:
-        if len(states) != self.num_envs:
-            raise ValueError(
-                f"checkpoint has {len(states)} env states, this batch has {self.num_envs}"
-            )
-        for r, st in zip(self._rngs, states, strict=True):
-            r.bit_generator.state = st
-        self._seeded = True
-
     def close(self) -> None:
         if self._pool is not None:
             self._pool.__exit__(None, None, None)
             self._pool = None
+        self._ref.close()
+
+
+class LeanMujocoBatch(_SeededCopies):
+    """E copies of Ant-v5, each with its own ``MjData``, stepped as Gymnasium steps them.
+
+    Same API as :class:`paper_repro.envs.EnvBatch`, and the same numbers bit for bit: resets
+    (``mj_resetData``, ``reset_model``'s noise, ``set_state``'s ``mj_forward``), steps
+    (``mj_step`` x frame_skip, ``mj_rnePostConstraint``), Ant-v5's ``_get_obs``, ``_get_rew`` and
+    ``is_healthy``, and the ``TimeLimit`` truncation. The constants are read from a Gymnasium
+    instance of the task.
+    """
+
+    def __init__(self, env_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None):
+        if env_id not in LEAN_SUPPORTED:
+            raise ValueError(f"the lean backend supports {list(LEAN_SUPPORTED)}; got {env_id!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+        self.env_id, self.num_envs = env_id, num_envs
+        self._ref = make_env(env_id, max_episode_steps=max_episode_steps)
+        self.spec: EnvSpec = env_spec(self._ref)
+        u = self._ref.unwrapped
+        if not (
+            u._exclude_current_positions_from_observation and u._include_cfrc_ext_in_observation
+        ):
+            raise ValueError(
+                f"{env_id}: the lean backend builds Ant-v5's default observation (x, y excluded,"
+                " cfrc_ext included); use env_backend='gymnasium' for other settings"
+            )
+        self.model: mujoco.MjModel = u.model
+        self.frame_skip, self.dt = int(u.frame_skip), float(u.dt)
+        self.init_qpos, self.init_qvel = u.init_qpos.copy(), u.init_qvel.copy()
+        self.noise = u._reset_noise_scale
+        self.forward_w, self.ctrl_w = u._forward_reward_weight, u._ctrl_cost_weight
+        self.contact_w, self.healthy_reward = u._contact_cost_weight, u._healthy_reward
+        self.terminate_unhealthy = u._terminate_when_unhealthy
+        self.z_range, self.force_range = u._healthy_z_range, u._contact_force_range
+        self.main_body = (
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, u._main_body)
+            if isinstance(u._main_body, str)
+            else int(u._main_body)
+        )
+        self.time_limit = self.spec.max_episode_steps
+        self._datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self._seed, self._seeded = seed, False
+        self._init_rngs()
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+
+    def _contact_forces(self, d: mujoco.MjData) -> np.ndarray:
+        return np.clip(d.cfrc_ext, *self.force_range)
+
+    @staticmethod
+    def _observe(d: mujoco.MjData, contact_forces: np.ndarray) -> np.ndarray:
+        return np.concatenate((d.qpos[2:], d.qvel, contact_forces[1:].flatten()))
+
+    def _reset(self, i: int) -> np.ndarray:
+        rng, d, nq, nv = self._rngs[i], self._datas[i], self.model.nq, self.model.nv
+        mujoco.mj_resetData(self.model, d)
+        qpos = self.init_qpos + rng.uniform(low=-self.noise, high=self.noise, size=nq)
+        qvel = self.init_qvel + self.noise * rng.standard_normal(nv)
+        d.qpos[:], d.qvel[:] = qpos, qvel
+        mujoco.mj_forward(self.model, d)
+        self._elapsed[i] = 0
+        return self._observe(d, self._contact_forces(d))
+
+    def reset_all(self) -> np.ndarray:
+        self._seed_once()
+        return np.stack([self._reset(i) for i in range(self.num_envs)])
+
+    def reset_one(self, i: int) -> np.ndarray:
+        return self._reset(i)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step every copy. Returns next_obs (E, obs), reward (E,), terminated (E,), truncated (E,)."""
+        obs = np.empty((self.num_envs, self.spec.obs_dim))
+        reward = np.empty(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        # Gymnasium receives float32 actions (the action space's dtype): use the same numbers.
+        act = np.clip(actions, self.spec.act_low, self.spec.act_high).astype(np.float32)
+        model, body, (z_low, z_high) = self.model, self.main_body, self.z_range
+        for i, d in enumerate(self._datas):
+            x_before = d.xpos[body, 0]
+            d.ctrl[:] = act[i]
+            mujoco.mj_step(model, d, nstep=self.frame_skip)
+            mujoco.mj_rnePostConstraint(model, d)
+            x_velocity = (d.xpos[body, 0] - x_before) / self.dt
+            contact_forces = self._contact_forces(d)
+            obs[i] = self._observe(d, contact_forces)
+            # The operations and their order are Ant-v5's _get_rew, for the same rounding.
+            healthy = bool(
+                np.isfinite(d.qpos).all()
+                and np.isfinite(d.qvel).all()
+                and z_low <= d.qpos[2] <= z_high
+            )
+            ctrl_cost = self.ctrl_w * np.sum(np.square(act[i]))
+            contact_cost = self.contact_w * np.sum(np.square(contact_forces))
+            rewards = x_velocity * self.forward_w + healthy * self.healthy_reward
+            reward[i] = rewards - (ctrl_cost + contact_cost)
+            terminated[i] = (not healthy) and self.terminate_unhealthy
+        self._elapsed += 1
+        if self.time_limit:
+            truncated = self._elapsed >= self.time_limit
+        else:
+            truncated = np.zeros(self.num_envs, dtype=bool)
+        return obs, reward, terminated, truncated
+
+    def close(self) -> None:
         self._ref.close()
