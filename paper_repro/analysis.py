@@ -462,6 +462,90 @@ def multiplier_diagnostics(
     return order_rows(pd.DataFrame(rows, columns=cols))
 
 
+MULTIPLIER_SUMMARY_COLUMNS = [
+    "algo",
+    "env_id",
+    "runs",
+    "lam_final_min",
+    "lam_final_median",
+    "lam_final_max",
+    "eta_outside_min",
+    "eta_outside_max",
+    "eta_abs_max",
+]
+
+
+def multiplier_summary(diagnostics: pd.DataFrame) -> pd.DataFrame:
+    """:func:`multiplier_diagnostics` per (algorithm, task): the spread over runs of the final
+    lambda and of the share of epochs with eta outside the returns, and the largest abs eta."""
+    if diagnostics.empty:
+        return pd.DataFrame(columns=MULTIPLIER_SUMMARY_COLUMNS)
+    out = (
+        diagnostics.groupby(["algo", "env_id"], sort=False)
+        .agg(
+            runs=("seed", "size"),
+            lam_final_min=("lam_final", "min"),
+            lam_final_median=("lam_final", "median"),
+            lam_final_max=("lam_final", "max"),
+            eta_outside_min=("eta_outside", "min"),
+            eta_outside_max=("eta_outside", "max"),
+            eta_abs_max=("eta_abs_max", "max"),
+        )
+        .reset_index()
+    )
+    return order_rows(out)[MULTIPLIER_SUMMARY_COLUMNS]
+
+
+MULTIPLIER_CURVE_COLUMNS = [
+    "algo",
+    "env_id",
+    "total_steps",
+    "lam_median",
+    "lam_min",
+    "lam_max",
+    "eta_outside",
+    "n",
+]
+
+
+def multiplier_curves(
+    progress: pd.DataFrame, algos: Sequence[str] = LAGRANGIAN_ALGOS, window: int = 10
+) -> pd.DataFrame:
+    """lambda and eta's escapes against steps, per (algorithm, task) (:data:`MULTIPLIER_CURVE_COLUMNS`).
+
+    ``lam_median``/``lam_min``/``lam_max``: over the runs at each ``total_steps``;
+    ``eta_outside``: the mean over runs of each run's share of its last ``window`` epochs whose eta
+    lay outside [ret_min, ret_max] of the epoch's returns (epochs without a complete episode do
+    not count); ``n``: runs at that step.
+    """
+    if window < 1:
+        raise ValueError(f"window must be a positive number of epochs; got {window}")
+    need = {"algo", "env_id", "seed", "epoch", "total_steps", "eta", "lam", "ret_min", "ret_max"}
+    if progress.empty or not need <= set(progress.columns):
+        return pd.DataFrame(columns=MULTIPLIER_CURVE_COLUMNS)
+    sub = progress[progress["algo"].isin(algos)].sort_values(["algo", "env_id", "seed", "epoch"])
+    if sub.empty:
+        return pd.DataFrame(columns=MULTIPLIER_CURVE_COLUMNS)
+    has = sub["ret_min"].notna() & sub["eta"].notna()
+    outside = ((sub["eta"] < sub["ret_min"]) | (sub["eta"] > sub["ret_max"])).astype(float)
+    sub = sub.assign(outside=outside.where(has))
+    sub["outside"] = sub.groupby(["algo", "env_id", "seed"], sort=False)["outside"].transform(
+        lambda x: x.rolling(window, min_periods=1).mean()
+    )
+    out = (
+        sub.groupby(["algo", "env_id", "total_steps"], sort=False)
+        .agg(
+            lam_median=("lam", "median"),
+            lam_min=("lam", "min"),
+            lam_max=("lam", "max"),
+            eta_outside=("outside", "mean"),
+            n=("seed", "size"),
+        )
+        .reset_index()
+    )
+    return order_rows(out, extra=["total_steps"])[MULTIPLIER_CURVE_COLUMNS]
+
+
 def load_best(
     results: str | os.PathLike,
     envs: Sequence[str] | None = None,

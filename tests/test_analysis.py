@@ -79,10 +79,19 @@ def write_synthetic_results(
         )
         base = BASE[algo][env] + 10.0 * seed
         n_ep = epochs if (algo, env, seed) != unfinished else epochs // 2
-        lines = ["epoch,total_steps,ret_mean,ret_std,n_episodes"]
+        lines = ["epoch,total_steps,ret_mean,ret_std,n_episodes,ret_min,ret_max,eta,lam"]
         for ep in range(n_ep):
             ret = "" if ep == 0 else f"{base * (ep + 1) / epochs!r}"
-            lines.append(f"{ep},{(ep + 1) * steps_per_epoch},{ret},1.0,{0 if ep == 0 else 3}")
+            lo_hi = "," if ep == 0 else f"{base * ep / epochs!r},{base * (ep + 2) / epochs!r}"
+            # CPPO's multipliers: lambda doubles each epoch; eta sits at the low end of the
+            # returns, except for seed 2, whose eta leaves them for good
+            eta, lam = ("", "")
+            if algo == "cppo":
+                eta = 1e6 if seed == 2 else base * (ep + 0.5) / epochs
+                lam = 0.5 * 2.0**ep
+            lines.append(
+                f"{ep},{(ep + 1) * steps_per_epoch},{ret},1.0,{0 if ep == 0 else 3},{lo_hi},{eta},{lam}"
+            )
         (rd / "progress.csv").write_text("\n".join(lines) + "\n")
         if (algo, env, seed) == unfinished:
             continue
@@ -442,6 +451,66 @@ def test_multiplier_diagnostics_flag_an_eta_outside_the_returns():
     assert A.multiplier_diagnostics(pd.DataFrame({"algo": ["ppo"]})).empty
 
 
+def _lagrangian_progress(etas_by_seed: dict[int, list[float]], algo: str = "cppo") -> pd.DataFrame:
+    rows = []
+    for seed, etas in etas_by_seed.items():
+        for ep, eta in enumerate(etas):
+            rows.append(
+                {
+                    "algo": algo,
+                    "env_id": "Hopper-v5",
+                    "seed": seed,
+                    "epoch": ep,
+                    "total_steps": 100 * (ep + 1),
+                    "ret_min": 1.0,
+                    "ret_max": 100.0,
+                    "eta": eta,
+                    "lam": (seed + 1) * 2.0**ep,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def test_multiplier_curves_share_of_runs_with_eta_outside_and_lambda_spread():
+    prog = _lagrangian_progress({0: [5.0, 500.0, 7.0, 8.0], 1: [-5.0, 6.0, 7.0, 9.0], 2: [5.0] * 4})
+    c = A.multiplier_curves(prog, window=1).set_index("total_steps")
+    assert list(c.columns) == [x for x in A.MULTIPLIER_CURVE_COLUMNS if x != "total_steps"]
+    # epoch 0: seed 1 outside; epoch 1: seed 0 outside; epochs 2-3: none
+    np.testing.assert_allclose(c["eta_outside"], [1 / 3, 1 / 3, 0.0, 0.0])
+    np.testing.assert_allclose(c["lam_min"], [1.0, 2.0, 4.0, 8.0])
+    np.testing.assert_allclose(c["lam_max"], [3.0, 6.0, 12.0, 24.0])
+    np.testing.assert_allclose(c["lam_median"], [2.0, 4.0, 8.0, 16.0])
+    assert (c["n"] == 3).all()
+    # window 2: each run's share over its last two epochs, then the mean over runs
+    w = A.multiplier_curves(prog, window=2).set_index("total_steps")["eta_outside"]
+    np.testing.assert_allclose(w, [1 / 3, (0.5 + 0.5 + 0) / 3, (0.5 + 0 + 0) / 3, 0.0])
+    # an epoch without a complete episode does not count as inside
+    prog.loc[(prog["seed"] == 2) & (prog["epoch"] == 0), ["ret_min", "ret_max"]] = np.nan
+    c = A.multiplier_curves(prog, window=1).set_index("total_steps")
+    assert c.loc[100, "eta_outside"] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="window"):
+        A.multiplier_curves(prog, window=0)
+    assert A.multiplier_curves(prog, algos=["pg-cmdp"]).empty
+
+
+def test_multiplier_summary_spreads_over_runs():
+    prog = pd.concat(
+        [
+            _lagrangian_progress({0: [5.0, 500.0], 1: [5.0, 6.0], 2: [-7.0, 6.0]}),
+            _lagrangian_progress({0: [5.0, 6.0]}, algo="pg-cmdp"),
+        ]
+    )
+    s = A.multiplier_summary(A.multiplier_diagnostics(prog)).set_index("algo")
+    assert list(s.index) == ["pg-cmdp", "cppo"]  # paper order
+    assert s.loc["cppo", "runs"] == 3 and s.loc["pg-cmdp", "runs"] == 1
+    assert s.loc["cppo", "lam_final_min"] == 2.0 and s.loc["cppo", "lam_final_max"] == 6.0
+    assert s.loc["cppo", "lam_final_median"] == 4.0
+    assert s.loc["cppo", "eta_outside_min"] == 0.0 and s.loc["cppo", "eta_outside_max"] == 0.5
+    assert s.loc["cppo", "eta_abs_max"] == 500.0
+    assert s.loc["pg-cmdp", "eta_outside_max"] == 0.0
+    assert A.multiplier_summary(A.multiplier_diagnostics(pd.DataFrame())).empty
+
+
 def test_load_progress_and_curves(results):
     prog = A.load_progress(results)
     assert len(prog) == 18 * 10 + 5
@@ -675,6 +744,7 @@ EXPERIMENT_NOTEBOOKS = [
     "fig5_strong_attacks",
     "fig6_vfr_vs_robustness",
     "claims",
+    "multipliers",
 ]
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
@@ -718,5 +788,14 @@ def test_experiment_notebook_runs_on_synthetic_results(name, results, tmp_path):
         # 3 seeds per task: no per-task verdict is possible (exact p >= 0.1)
         pairwise = table[(table["env"] != "all") & (table["claim"] != "degrades")]
         assert set(pairwise["verdict"]) == {"undecided"}
+    if name == "multipliers":
+        md = (figures / "multipliers.md").read_text()
+        # 3 CPPO runs; lambda ends at 0.5 * 2^9 = 256 in all; seed 2's eta is outside in the 9
+        # epochs that have returns (epoch 0 has none), the others' never
+        assert "| CPPO | Hopper-v5 | 3 | 256 / 256 / 256 | 0-100% |" in md
+        assert "| CPPO | Swimmer-v5 | 3 |" in md
+        curves = pd.read_csv(figures / "multipliers.csv")
+        last = curves[curves["total_steps"] == 1000]
+        np.testing.assert_allclose(last["eta_outside"], 1 / 3)
     if name == "table1_best_returns":
         assert "**1210.0 ± 10.0**" in (figures / f"{name}.md").read_text()
