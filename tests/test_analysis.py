@@ -30,6 +30,8 @@ BASE = {
     "cppo": {"Hopper-v5": 1200.0, "Swimmer-v5": 150.0},
 }
 SENSITIVITY = {"vpg": 0.05, "ppo": 0.3, "cppo": 0.1}
+TRAIN_SECONDS_PER_EPOCH = 6.0  # the progress files' wall time: 60 s per 10-epoch run
+EVAL_SECONDS = {"vpg": 30.0, "ppo": 90.0, "cppo": 120.0}
 
 
 def synthetic_return(algo: str, env: str, seed: int, disturbance: str, level: float) -> float:
@@ -79,7 +81,7 @@ def write_synthetic_results(
         )
         base = BASE[algo][env] + 10.0 * seed
         n_ep = epochs if (algo, env, seed) != unfinished else epochs // 2
-        lines = ["epoch,total_steps,ret_mean,ret_std,n_episodes,ret_min,ret_max,eta,lam"]
+        lines = ["epoch,total_steps,ret_mean,ret_std,n_episodes,ret_min,ret_max,eta,lam,time"]
         for ep in range(n_ep):
             ret = "" if ep == 0 else f"{base * (ep + 1) / epochs!r}"
             lo_hi = "," if ep == 0 else f"{base * ep / epochs!r},{base * (ep + 2) / epochs!r}"
@@ -90,7 +92,8 @@ def write_synthetic_results(
                 eta = 1e6 if seed == 2 else base * (ep + 0.5) / epochs
                 lam = 0.5 * 2.0**ep
             lines.append(
-                f"{ep},{(ep + 1) * steps_per_epoch},{ret},1.0,{0 if ep == 0 else 3},{lo_hi},{eta},{lam}"
+                f"{ep},{(ep + 1) * steps_per_epoch},{ret},1.0,{0 if ep == 0 else 3},{lo_hi},{eta},{lam},"
+                f"{TRAIN_SECONDS_PER_EPOCH * (ep + 1)}"
             )
         (rd / "progress.csv").write_text("\n".join(lines) + "\n")
         if (algo, env, seed) == unfinished:
@@ -98,7 +101,14 @@ def write_synthetic_results(
         (rd / "done.json").write_text(
             json.dumps({"best_ret_mean": base, "epochs": epochs, "total_steps": epochs * 100})
         )
-        jobs.append({"id": f"{algo}/{env}/seed{seed}", "state": "evaluated"})
+        jobs.append(
+            {
+                "id": f"{algo}/{env}/seed{seed}",
+                "run_dir": rel,
+                "state": "evaluated",
+                "eval_seconds": EVAL_SECONDS[algo],
+            }
+        )
         for d, levels in [("none", [0.0]), *GRIDS.items()]:
             for lv in levels:
                 r = synthetic_return(algo, env, seed, d, lv)
@@ -745,6 +755,7 @@ EXPERIMENT_NOTEBOOKS = [
     "fig6_vfr_vs_robustness",
     "claims",
     "multipliers",
+    "compute",
 ]
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
@@ -788,6 +799,14 @@ def test_experiment_notebook_runs_on_synthetic_results(name, results, tmp_path):
         # 3 seeds per task: no per-task verdict is possible (exact p >= 0.1)
         pairwise = table[(table["env"] != "all") & (table["claim"] != "degrades")]
         assert set(pairwise["verdict"]) == {"undecided"}
+    if name == "compute":
+        md = (figures / "compute.md").read_text()
+        # 18 finished runs x 1000 steps; 60 s of training each; evaluation 30/90/120 s per run
+        assert (
+            "18 runs, 18,000 environment steps, 0.30 h of training and 0.40 h of evaluation" in md
+        )
+        assert "| Hopper-v5 | CPPO | 3 | 1 | 2 |" in md
+        assert "| Swimmer-v5 | VPG | 3 | 1 | 0.5 |" in md
     if name == "multipliers":
         md = (figures / "multipliers.md").read_text()
         # 3 CPPO runs; lambda ends at 0.5 * 2^9 = 256 in all; seed 2's eta is outside in the 9
