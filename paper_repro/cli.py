@@ -58,6 +58,8 @@ def _figures(args: argparse.Namespace) -> int:
         quick=args.quick,
         only=args.only,
         results_dir=results,
+        envs=args.envs,
+        algos=args.algos,
     )
     return 0
 
@@ -242,6 +244,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--results", default=None, help="results folder (default results/<profile>)")
     f.add_argument("--jobs", type=int, default=None, help="parallel sweep jobs (default: cores)")
     f.add_argument("--no-sweep", action="store_true", help="use the results as they are")
+    f.add_argument(
+        "--envs",
+        nargs="+",
+        default=None,
+        help="experiment figures of these tasks only (e.g. Hopper-v5)",
+    )
+    f.add_argument(
+        "--algos", nargs="+", default=None, help="experiment figures of these algorithms only"
+    )
     f.set_defaults(func=_figures)
 
     s = sub.add_parser(

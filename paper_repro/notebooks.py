@@ -65,10 +65,20 @@ def run_all(
     only: list[str] | None = None,
     results_dir: str | Path | None = None,
     out_dir: Path = BUILD,
+    envs: list[str] | None = None,
+    algos: list[str] | None = None,
 ) -> list[Path]:
-    """Run every notebook (or ``only`` these) and return the executed copies' paths."""
+    """Run every notebook (or ``only`` these) and return the executed copies' paths.
+
+    ``envs``/``algos`` restrict the experiment notebooks to these tasks and algorithms (None:
+    all in the results); a name with no run is an error raised by the notebook.
+    """
     figures = Path(figures_dir).resolve()
     params = {"figures_dir": str(figures), "quick": quick, "profile": profile}
+    if envs is not None:
+        params["envs"] = list(envs)
+    if algos is not None:
+        params["algos"] = list(algos)
     if results_dir is not None:
         params["results_dir"] = str(Path(results_dir).resolve())
     done = []

@@ -818,3 +818,24 @@ def test_experiment_notebook_runs_on_synthetic_results(name, results, tmp_path):
         np.testing.assert_allclose(last["eta_outside"], 1 / 3)
     if name == "table1_best_returns":
         assert "**1210.0 ± 10.0**" in (figures / f"{name}.md").read_text()
+
+
+def test_run_all_restricts_experiment_notebooks_to_the_given_tasks(results, tmp_path):
+    from paper_repro.notebooks import run_all
+
+    figures = tmp_path / "figures"
+    run_all(
+        profile="synthetic",
+        figures_dir=figures,
+        quick=True,
+        only=["table1_best_returns"],
+        results_dir=results,
+        out_dir=tmp_path / "build",
+        envs=["Hopper-v5"],
+    )
+    header = next(
+        line
+        for line in (figures / "table1_best_returns.md").read_text().splitlines()
+        if "|" in line
+    )
+    assert "Hopper" in header and "Swimmer" not in header
