@@ -60,6 +60,14 @@ class _SeededCopies:
     num_envs: int
     _seed: int
 
+    def _init_copies(self, num_envs: int, seed: int) -> None:
+        """Check the copy count; set up the reset generators and the episodes' step counters."""
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+        self.num_envs, self._seed, self._seeded = num_envs, seed, False
+        self._init_rngs()
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+
     def _init_rngs(self) -> None:
         self._rngs = [seeding.np_random(self._seed * 1000 + i)[0] for i in range(self.num_envs)]
 
@@ -94,9 +102,8 @@ class ThreadedMujocoBatch(_SeededCopies):
     ):
         if env_id not in SUPPORTED:
             raise ValueError(f"the threaded backend supports {sorted(SUPPORTED)}; got {env_id!r}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
-        self.env_id, self.kind, self.num_envs = env_id, SUPPORTED[env_id], num_envs
+        self._init_copies(num_envs, seed)
+        self.env_id, self.kind = env_id, SUPPORTED[env_id]
         self._ref = make_env(env_id, max_episode_steps=max_episode_steps)
         self.spec: EnvSpec = env_spec(self._ref)
         u = self._ref.unwrapped
@@ -137,9 +144,6 @@ class ThreadedMujocoBatch(_SeededCopies):
         self._scratch = mujoco.MjData(self.model)
         self._pool = mj_rollout.Rollout(nthread=nthread)
         self._pool.__enter__()
-        self._seed, self._seeded = seed, False
-        self._init_rngs()
-        self._elapsed = np.zeros(num_envs, dtype=np.int64)
 
     # -- resets ------------------------------------------------------------------------------
     def _reset_state(self, i: int) -> None:
@@ -243,9 +247,8 @@ class LeanMujocoBatch(_SeededCopies):
     def __init__(self, env_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None):
         if env_id not in LEAN_SUPPORTED:
             raise ValueError(f"the lean backend supports {list(LEAN_SUPPORTED)}; got {env_id!r}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
-        self.env_id, self.num_envs = env_id, num_envs
+        self._init_copies(num_envs, seed)
+        self.env_id = env_id
         self._ref = make_env(env_id, max_episode_steps=max_episode_steps)
         self.spec: EnvSpec = env_spec(self._ref)
         u = self._ref.unwrapped
@@ -271,9 +274,6 @@ class LeanMujocoBatch(_SeededCopies):
         )
         self.time_limit = self.spec.max_episode_steps
         self._datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
-        self._seed, self._seeded = seed, False
-        self._init_rngs()
-        self._elapsed = np.zeros(num_envs, dtype=np.int64)
 
     def _contact_forces(self, d: mujoco.MjData) -> np.ndarray:
         return np.clip(d.cfrc_ext, *self.force_range)
