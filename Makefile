@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-from-lock
-PROFILE ?= smoke
+PROFILE ?= lite
 
 .PHONY: venv figures test test-slow lint lock bench clean-build
 
