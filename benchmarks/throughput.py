@@ -8,6 +8,9 @@ its own:
 * this project's training steps/s (environment steps per wall second, updates included) for PPO
   and CPPO at the paper's hyperparameters, on 1 core (Gymnasium backend, no pipelining,
   1 physics thread) and on all cores (threaded backend, pipelined critic fit);
+* seed groups (``--group K``): K seeds of one algorithm in one process
+  (:func:`paper_repro.train.train_seeds`), with the exact and the batched critic fit, against
+  today's best way to use the machine, two single-seed jobs in parallel;
 * Stable-Baselines3 PPO at its defaults and at SpinningUp-like settings, when it is installed;
 * peak resident memory of each.
 
@@ -122,6 +125,72 @@ def project_training(env_id: str, algo: str, steps: int, all_cores: bool) -> flo
     return steps / wall
 
 
+def _rate(rows: list[dict]) -> float | None:
+    """Steps per second of a run from its progress rows, the first epoch left out."""
+    if len(rows) > 2:
+        return (rows[-1]["total_steps"] - rows[0]["total_steps"]) / (
+            rows[-1]["time"] - rows[0]["time"]
+        )
+    return None
+
+
+def seed_group(env_id: str, algo: str, steps: int, seeds: int, batched_critic: bool) -> float:
+    """Environment steps per wall second of ``seeds`` seeds trained in one process (all of them
+    counted), the first epoch left out."""
+    import tempfile
+
+    from paper_repro.train import read_progress, train_seeds
+
+    with tempfile.TemporaryDirectory() as tmp:
+        outs = [Path(tmp) / f"seed{s}" for s in range(seeds)]
+        train_seeds(
+            algo,
+            env_id,
+            list(range(seeds)),
+            total_steps=steps,
+            outs=outs,
+            overrides={"physics_threads": os.cpu_count() or 1},
+            progress_bar=False,
+            batched_critic=batched_critic,
+        )
+        rows = [read_progress(o / "progress.csv") for o in outs]
+    # Every run of the group shares the same wall clock.
+    first, last = rows[0][0], rows[0][-1]
+    return seeds * (last["total_steps"] - first["total_steps"]) / (last["time"] - first["time"])
+
+
+def _single_job(env_id: str, algo: str, steps: int, seed: int, barrier, queue) -> None:
+    import tempfile
+
+    from paper_repro.train import read_progress, train
+
+    barrier.wait()
+    with tempfile.TemporaryDirectory() as tmp:
+        train(algo, env_id=env_id, seed=seed, total_steps=steps, out=tmp, progress_bar=False)
+        queue.put((_rate(read_progress(Path(tmp) / "progress.csv")), _peak_rss_mib()))
+
+
+def parallel_single_jobs(env_id: str, algo: str, steps: int) -> dict[str, float]:
+    """Today's best use of the machine: one single-seed job per core, side by side (as
+    ``paper-repro sweep --jobs <cores>`` runs them); their rates summed."""
+    n = os.cpu_count() or 1
+    ctx = mp.get_context("spawn")
+    barrier, queue = ctx.Barrier(n), ctx.Queue()
+    procs = [
+        ctx.Process(target=_single_job, args=(env_id, algo, steps, s, barrier, queue))
+        for s in range(n)
+    ]
+    for p in procs:
+        p.start()
+    out = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return {
+        "steps_per_s": float(sum(r for r, _ in out)),
+        "peak_rss_mib_per_job": max(m for _, m in out),
+    }
+
+
 def cpu_work_per_epoch(env_id: str, algo: str, epochs: int = 8) -> dict[str, Any]:
     """CPU seconds per epoch of each part of training, run one after another (not pipelined).
 
@@ -208,6 +277,8 @@ def _measure(job: tuple[str, dict]) -> dict[str, Any]:
         "project": project_training,
         "sb3_ppo": sb3_ppo,
         "cpu_work": cpu_work_per_epoch,
+        "seed_group": seed_group,
+        "parallel_jobs": parallel_single_jobs,
     }[name]
     t = time.perf_counter()
     out = fn(**kw)
@@ -249,6 +320,8 @@ def run(
     physics_steps: int = 20_000,
     out: str | None = None,
     include_sb3: bool = True,
+    group: int = 0,
+    group_algos: tuple[str, ...] = ("cppo", "ppo", "trpo", "vpg"),
 ) -> dict[str, Any]:
     """Run every measurement for every env, print a table and write JSON; returns the results."""
     import platform
@@ -286,6 +359,28 @@ def run(
                     {"env_id": env_id, "algo": algo},
                 )
             )
+        for algo in group_algos if group else ():
+            jobs.append(
+                (
+                    f"{algo}, 2 single-seed jobs in parallel",
+                    "parallel_jobs",
+                    {"env_id": env_id, "algo": algo, "steps": steps},
+                )
+            )
+            for batched in (False, True):
+                jobs.append(
+                    (
+                        f"{algo}, {group} seeds in 1 process{', batched critic' if batched else ''}",
+                        "seed_group",
+                        {
+                            "env_id": env_id,
+                            "algo": algo,
+                            "steps": steps,
+                            "seeds": group,
+                            "batched_critic": batched,
+                        },
+                    )
+                )
         if include_sb3 and sb3_available():
             jobs.append(
                 (
@@ -323,6 +418,15 @@ def run(
             bound = rows[f"bound from {algo}'s CPU work, all cores"]["steps_per_s"]
             ratios[f"{algo} CPU-work bound / physics all cores"] = bound / limit
             ratios[f"{algo} all cores / its CPU-work bound"] = mine / bound
+        for algo in group_algos if group else ():
+            pair = rows[f"{algo}, 2 single-seed jobs in parallel"]["steps_per_s"]
+            for batched in (False, True):
+                g = rows[
+                    f"{algo}, {group} seeds in 1 process{', batched critic' if batched else ''}"
+                ]
+                tag = f"{algo} {group} seeds{' batched' if batched else ''}"
+                ratios[f"{tag} / physics all cores"] = g["steps_per_s"] / limit
+                ratios[f"{tag} / 2 single-seed jobs"] = g["steps_per_s"] / pair
         results["envs"][env_id] = {"rows": rows, "ratios": ratios}
         print_table(env_id, rows, ratios)
     if out:

@@ -1,25 +1,30 @@
 """Batched critic fits for a seed group: the K runs' critics fitted as one computation.
 
-Each run's critic is the same MLP with its own weights; stacking the weights, the K fits of
-``train_v_iters`` full-batch Adam steps on ``(V(s) - R)^2`` become one batched forward, backward
-and Adam step per iteration (``torch.func``: ``vmap`` over ``functional_call`` and ``grad``).
-The Adam step is written out with the operations of ``torch.optim.Adam`` (single-tensor, no
-amsgrad, no weight decay) on the stacked moments; afterwards every run's critic and Adam state
+Each run's critic is the same MLP (``paper_repro.nets.Critic``) with its own weights. Stacking
+them, the K fits of ``train_v_iters`` full-batch Adam steps on ``mean((V(s) - R)^2)`` become one
+batched forward and backward pass per iteration (``baddbmm``/``bmm`` over the run axis, the
+backward written out by hand: a few large calls instead of K times autograd's many small
+ones), and one Adam step with the operations of ``torch.optim.Adam`` (single-tensor, no
+amsgrad, no weight decay) on the stacked moments. Afterwards every run's critic and Adam state
 hold their own slice, so checkpoints are exactly those of the single-run trainer.
 
-The batched kernels (``bmm`` and reductions over a batch dimension) round differently from the
-single-run ``addmm`` path, so the fitted weights agree with a single-run fit to float rounding,
-not bit for bit (measured in ``tests/test_group.py``); ``meta.json`` records the trainer.
+The batched kernels sum in another order than the single-run ``addmm`` path, so the fitted
+weights agree with a single-run fit to float rounding, not bit for bit (``tests/test_group.py``
+measures it); ``meta.json`` records which trainer made a run.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from torch.func import functional_call, grad_and_value, stack_module_state, vmap
+from torch import nn
 
 from paper_repro.algos.base import Algorithm
 from paper_repro.rollout import TrainBatch
+
+
+def _layers(critic: nn.Module) -> list[nn.Linear]:
+    return [m for m in critic.v_net if isinstance(m, nn.Linear)]
 
 
 def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[dict[str, float]]:
@@ -27,67 +32,96 @@ def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[d
     (``loss_v``: mean over the iterations, ``loss_v_last``), as ``Algorithm.fit_value`` does."""
     if len(algorithms) != len(batches) or not algorithms:
         raise ValueError("one batch per algorithm, and at least one")
-    critics = [a.critic for a in algorithms]
-    optims = [a.v_optim for a in algorithms]
     cfg = algorithms[0].cfg
+    if cfg.activation not in ("tanh", "relu"):
+        raise ValueError(f"the batched critic fit supports tanh and relu; got {cfg.activation!r}")
+    optims = [a.v_optim for a in algorithms]
     group = optims[0].param_groups[0]
     lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
-    names = [n for n, _ in critics[0].named_parameters()]
-    params, _ = stack_module_state(critics)
-    params = {n: params[n].detach().clone() for n in names}
-    # Adam moments and step counts, stacked; a run whose optimiser has not stepped yet starts
-    # from zeros, as torch.optim.Adam's lazy state does.
-    exp_avg, exp_avg_sq = {}, {}
-    steps = []
-    for n, ps in zip(
-        names, zip(*[list(c.parameters()) for c in critics], strict=True), strict=True
-    ):
+    per_run = [_layers(a.critic) for a in algorithms]
+    n_layers = len(per_run[0])
+    # Stacked weights (K, out, in) and biases (K, out), and their Adam moments.
+    params: list[torch.Tensor] = []
+    owners: list[list[torch.Tensor]] = []  # the runs' own parameters behind each stacked one
+    for j in range(n_layers):
+        for attr in ("weight", "bias"):
+            ps = [getattr(layers[j], attr) for layers in per_run]
+            owners.append(ps)
+            params.append(torch.stack([p.detach() for p in ps]).clone())
+    moments, steps = [], set()
+    for ps in owners:
         states = [opt.state.get(p, {}) for opt, p in zip(optims, ps, strict=True)]
-        exp_avg[n] = torch.stack(
-            [s["exp_avg"] if s else torch.zeros_like(p) for s, p in zip(states, ps, strict=True)]
+        steps |= {float(s["step"]) if s else 0.0 for s in states}
+        moments.append(
+            (
+                torch.stack(
+                    [
+                        s["exp_avg"] if s else torch.zeros_like(p)
+                        for s, p in zip(states, ps, strict=True)
+                    ]
+                ),
+                torch.stack(
+                    [
+                        s["exp_avg_sq"] if s else torch.zeros_like(p)
+                        for s, p in zip(states, ps, strict=True)
+                    ]
+                ),
+            )
         )
-        exp_avg_sq[n] = torch.stack(
-            [s["exp_avg_sq"] if s else torch.zeros_like(p) for s, p in zip(states, ps, strict=True)]
-        )
-        steps.append([float(s["step"]) if s else 0.0 for s in states])
-    counts = {c for per_param in steps for c in per_param}
-    if len(counts) != 1:
+    if len(steps) != 1:
         raise RuntimeError(
-            f"the critics' Adam step counts differ ({sorted(counts)}): a seed group fits runs that "
+            f"the critics' Adam step counts differ ({sorted(steps)}): a seed group fits runs that "
             "are at the same epoch"
         )
-    step = counts.pop()
-    obs = torch.stack([b.obs for b in batches])
-    ret = torch.stack([b.ret for b in batches])
-    base = critics[0]
-
-    def loss_fn(p: dict[str, torch.Tensor], o: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
-        return ((functional_call(base, p, (o,)) - r) ** 2).mean()
-
-    grad_fn = vmap(grad_and_value(loss_fn))
+    step = steps.pop()
+    x = torch.stack([b.obs for b in batches])  # (K, N, obs)
+    target = torch.stack([b.ret for b in batches])  # (K, N)
+    n = x.shape[1]
+    tanh = cfg.activation == "tanh"
     losses = []
     for _ in range(cfg.train_v_iters):
-        grads, loss = grad_fn(params, obs, ret)
-        losses.append(loss.detach())
+        # Forward, keeping each layer's input and output.
+        acts = [x]
+        h = x
+        for j in range(n_layers):
+            w, b = params[2 * j], params[2 * j + 1]
+            z = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
+            if j < n_layers - 1:
+                z = z.tanh_() if tanh else z.relu_()  # in place: z is not needed again
+            h = z
+            acts.append(h)
+        err = acts[-1].squeeze(-1) - target  # (K, N)
+        losses.append((err * err).mean(dim=1))
+        # Backward by hand: d mean((v - R)^2) / dv = 2 (v - R) / N.
+        grads: list[torch.Tensor] = [torch.empty(0)] * len(params)
+        g = (err * (2.0 / n)).unsqueeze(-1)  # (K, N, 1)
+        for j in range(n_layers - 1, -1, -1):
+            w = params[2 * j]
+            grads[2 * j] = torch.bmm(g.transpose(1, 2), acts[j])
+            grads[2 * j + 1] = g.sum(dim=1)
+            if j:
+                g = torch.bmm(g, w)
+                out = acts[j]
+                # tanh' = 1 - tanh^2 in one fused pass (what autograd uses); relu' = [out > 0]
+                g = torch.ops.aten.tanh_backward(g, out) if tanh else g * (out > 0)
         # torch.optim.Adam's single-tensor step, with the same operations in the same order.
         step += 1
         step_size = lr / (1 - beta1**step)
         bias2_sqrt = (1 - beta2**step) ** 0.5
-        for n in names:
-            g = grads[n]
-            exp_avg[n].lerp_(g, 1 - beta1)
-            exp_avg_sq[n].mul_(beta2).addcmul_(g, g, value=1 - beta2)
-            denom = (exp_avg_sq[n].sqrt() / bias2_sqrt).add_(eps)
-            params[n].addcdiv_(exp_avg[n], denom, value=-step_size)
+        for p, gr, (m, v) in zip(params, grads, moments, strict=True):
+            m.lerp_(gr, 1 - beta1)
+            v.mul_(beta2).addcmul_(gr, gr, value=1 - beta2)
+            denom = (v.sqrt() / bias2_sqrt).add_(eps)
+            p.addcdiv_(m, denom, value=-step_size)
     # Back into every run's critic and optimiser.
     with torch.no_grad():
-        for k, (critic, opt) in enumerate(zip(critics, optims, strict=True)):
-            for n, p in critic.named_parameters():
-                p.copy_(params[n][k])
+        for stacked, (m, v), ps in zip(params, moments, owners, strict=True):
+            for k, (p, opt) in enumerate(zip(ps, optims, strict=True)):
+                p.copy_(stacked[k])
                 opt.state[p] = {
                     "step": torch.tensor(float(step)),
-                    "exp_avg": exp_avg[n][k].clone(),
-                    "exp_avg_sq": exp_avg_sq[n][k].clone(),
+                    "exp_avg": m[k].clone(),
+                    "exp_avg_sq": v[k].clone(),
                 }
     history = torch.stack(losses).tolist()  # (iters, K) python floats, as fit_value logs them
     return [

@@ -162,7 +162,14 @@ def _bench(args: argparse.Namespace) -> int:
         0, str(bench_dir)
     )  # importable by name, also in the spawned measurement processes
     module = importlib.import_module("throughput")
-    module.run(args.env, steps=args.steps, out=args.out, include_sb3=not args.no_sb3)
+    module.run(
+        args.env,
+        steps=args.steps,
+        out=args.out,
+        include_sb3=not args.no_sb3,
+        group=args.group,
+        group_algos=tuple(args.group_algos),
+    )
     return 0
 
 
@@ -275,6 +282,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=40_000, help="training steps per measurement")
     b.add_argument("--out", default="benchmarks/results/throughput.json")
     b.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 even if installed")
+    b.add_argument(
+        "--group",
+        type=int,
+        default=0,
+        help="also measure seed groups of this many seeds in one process (e.g. 10) against two "
+        "single-seed jobs in parallel",
+    )
+    b.add_argument("--group-algos", nargs="+", default=["cppo", "ppo", "trpo", "vpg"])
     b.set_defaults(func=_bench)
 
     e = sub.add_parser(
