@@ -163,6 +163,17 @@ def test_shipped_profiles_load_and_say_what_the_brief_says():
     assert mass.levels_for("Ant-v5") is None  # not in the paper's mass figure: default grid
 
 
+def test_tuning_profiles_use_no_seed_of_an_evaluation_profile():
+    # Tuning (profiles without evaluation disturbances) must stay blind to the seeds whose
+    # evaluations the claims are made from (issue 20's protocol).
+    profiles = [load_profile(n) for n in available_profiles()]
+    tuning = [p for p in profiles if not p.evaluations]
+    evaluation_seeds = {s for p in profiles if p.evaluations for s in p.seeds}
+    assert {"cppo-sensitivity", "cppo-sensitivity-check"} <= {p.name for p in tuning}
+    for p in tuning:
+        assert not set(p.seeds) & evaluation_seeds, (p.name, set(p.seeds) & evaluation_seeds)
+
+
 def test_profile_disturbances_are_evaluates():
     from paper_repro import evaluate
 
