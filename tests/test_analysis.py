@@ -491,6 +491,8 @@ def test_multiplier_diagnostics_flag_an_eta_outside_the_returns():
     d = T.multiplier_diagnostics(pd.DataFrame(rows)).set_index("seed")
     assert list(d["algo"]) == ["cppo", "cppo"]
     assert d.loc[0, "eta_outside"] == 0.0 and d.loc[1, "eta_outside"] == 0.5
+    # eta = -900 <= every return: that epoch's penalty is zero (eta = 4000 is outside, not off)
+    assert d.loc[0, "penalty_off"] == 0.0 and d.loc[1, "penalty_off"] == 0.25
     assert d.loc[1, "eta_abs_max"] == 4000.0
     assert d.loc[0, "lam_first"] == 0.5 and d.loc[0, "lam_max"] == 0.5 * 27
     assert d.loc[0, "epochs"] == 5 and d.loc[0, "lam_final"] == 0.5  # the epoch-4 row's lambda

@@ -421,10 +421,13 @@ def multiplier_diagnostics(
     ``eta`` is the Rockafellar-Uryasev variable, which should track the (1 - alpha) quantile of
     the returns): ``lam_first``/``lam_final``/``lam_max``; ``eta_outside`` -- the fraction of
     epochs whose eta lies outside [ret_min, ret_max] of that epoch's returns (a quantile never
-    does); ``eta_abs_max``. cppo-code's ``eta`` is its nu, not a quantile, so it is not listed.
+    does); ``penalty_off`` -- the fraction of epochs whose eta is at or below every complete
+    return, where the penalty (eta - D_i)^+ is zero for every trajectory and the policy step is
+    the base algorithm's (the logged eta is the one that epoch's policy step used);
+    ``eta_abs_max``. cppo-code's ``eta`` is its nu, not a quantile, so it is not listed.
     """
     cols = ["algo", "env_id", "seed", "epochs", "lam_first", "lam_final", "lam_max"]
-    cols += ["eta_outside", "eta_abs_max"]
+    cols += ["eta_outside", "penalty_off", "eta_abs_max"]
     need = {"eta", "lam", "ret_min", "ret_max"}
     if progress.empty or not need <= set(progress.columns):
         return pd.DataFrame(columns=cols)
@@ -444,6 +447,7 @@ def multiplier_diagnostics(
                 "lam_final": float(g["lam"].iloc[-1]),
                 "lam_max": float(g["lam"].max()),
                 "eta_outside": float(((eta < lo) | (eta > hi)).mean()) if has.any() else math.nan,
+                "penalty_off": float((eta <= lo).mean()) if has.any() else math.nan,
                 "eta_abs_max": float(g["eta"].abs().max()),
             }
         )
