@@ -301,9 +301,9 @@ LAYOUT_ENV = "PAPER_REPRO_LAYOUT_DIR"  # if set, save_figure records each figure
 
 
 def text_boxes(fig: plt.Figure) -> list[dict[str, Any]]:
-    """The figure's titles, suptitle, axis labels, legends and in-axes texts (cell annotations)
-    with their extents in display pixels: ``kind``, ``text``, ``axes`` (index or -1 for the
-    figure) and ``box`` (x0, y0, x1, y1). Tick labels are not included."""
+    """The figure's titles, suptitle, axis labels, legends, in-axes texts (cell annotations) and
+    tick labels with their extents in display pixels: ``kind``, ``text``, ``axes`` (index or -1
+    for the figure) and ``box`` (x0, y0, x1, y1)."""
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     out: list[dict[str, Any]] = []
@@ -340,6 +340,14 @@ def text_boxes(fig: plt.Figure) -> list[dict[str, Any]]:
             if t.get_clip_on() and not ax.bbox.overlaps(t.get_window_extent(renderer)):
                 continue  # clipped away entirely: not drawn
             add("annotation", t, i)
+        for kind, axis in (("xtick", ax.xaxis), ("ytick", ax.yaxis)):
+            lo, hi = sorted(axis.get_view_interval())
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks():
+                loc = tick.get_loc()
+                if (
+                    tick.label1.get_visible() and lo <= loc <= hi
+                ):  # ticks off the view are not drawn
+                    add(kind, tick.label1, i)
     return out
 
 

@@ -835,6 +835,27 @@ def assert_no_overprinted_text(layout: Path, figure_names: list[str]) -> None:
         )
 
 
+def test_the_layout_check_sees_crowded_tick_labels_and_ignores_undrawn_ones():
+    import matplotlib.pyplot as plt
+
+    from paper_repro.plotting import overlapping_texts, text_boxes
+
+    def pairs(labels: list[str], ylim: tuple[float, float] = (0, 1)) -> list:
+        fig, ax = plt.subplots(figsize=(3, 2))
+        ax.bar(range(len(labels)), 1.0)
+        ax.set_xticks(range(len(labels)), labels)
+        ax.set_ylim(*ylim)
+        ax.set_title("a title")
+        out = overlapping_texts(text_boxes(fig))
+        plt.close(fig)
+        return [(a["kind"], b["kind"]) for a, b in out]
+
+    crowded = pairs([f"algorithm number {k}, tuned" for k in range(4)])
+    assert crowded and all(k == ("xtick", "xtick") for k in crowded)
+    assert pairs(["a", "b", "c"]) == []
+    assert pairs(["a", "b", "c"], ylim=(0, 0.999)) == []  # the tick at 1.0 is not drawn
+
+
 @pytest.mark.parametrize("name", EXPERIMENT_NOTEBOOKS)
 def test_experiment_notebook_runs_on_synthetic_results(name, results5, tmp_path, monkeypatch):
     """Every experiment notebook on five synthetic tasks: it writes its figures, tables and
