@@ -776,7 +776,12 @@ def _run_sweep(
                         verb = "resumed and trained" if out["resumed"] else "trained"
                         if out["state"] == "pending":
                             verb = f"stopped after {out['epochs']} epochs"
-                        say(f"{verb} {key} in {out['seconds']:.1f} s")
+                        share = (
+                            f" (its share of a {len(keys)}-seed group's {result['seconds']:.0f} s)"
+                            if len(keys) > 1
+                            else ""
+                        )
+                        say(f"{verb} {key} in {out['seconds']:.1f} s{share}")
                         if out["state"] == "trained":
                             if needs_eval:
                                 eval_queue.append(key)
