@@ -61,21 +61,24 @@ def _physics_worker(env_id: str, steps: int, seed: int, barrier, queue) -> None:
     queue.put(physics_only(env_id, steps, seed, barrier))
 
 
-def physics_all_cores(env_id: str, steps: int) -> float:
-    """Sum of the per-process rates of one raw-physics process per core, started together."""
+def _one_per_core(target, *args) -> list:
+    """Run ``target(*args, seed, barrier, queue)`` in one spawned process per core, started
+    together at a barrier; each puts one result on the queue."""
     n = os.cpu_count() or 1
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(n), ctx.Queue()
-    procs = [
-        ctx.Process(target=_physics_worker, args=(env_id, steps, s, barrier, queue))
-        for s in range(n)
-    ]
+    procs = [ctx.Process(target=target, args=(*args, s, barrier, queue)) for s in range(n)]
     for p in procs:
         p.start()
-    rates = [queue.get() for _ in procs]
+    out = [queue.get() for _ in procs]
     for p in procs:
         p.join()
-    return float(sum(rates))
+    return out
+
+
+def physics_all_cores(env_id: str, steps: int) -> float:
+    """Sum of the per-process rates of one raw-physics process per core, started together."""
+    return float(sum(_one_per_core(_physics_worker, env_id, steps)))
 
 
 def gymnasium_single_env(env_id: str, steps: int) -> float:
@@ -173,18 +176,7 @@ def _single_job(env_id: str, algo: str, steps: int, seed: int, barrier, queue) -
 def parallel_single_jobs(env_id: str, algo: str, steps: int) -> dict[str, float]:
     """Today's best use of the machine: one single-seed job per core, side by side (as
     ``paper-repro sweep --jobs <cores>`` runs them); their rates summed."""
-    n = os.cpu_count() or 1
-    ctx = mp.get_context("spawn")
-    barrier, queue = ctx.Barrier(n), ctx.Queue()
-    procs = [
-        ctx.Process(target=_single_job, args=(env_id, algo, steps, s, barrier, queue))
-        for s in range(n)
-    ]
-    for p in procs:
-        p.start()
-    out = [queue.get() for _ in procs]
-    for p in procs:
-        p.join()
+    out = _one_per_core(_single_job, env_id, algo, steps)
     return {
         "steps_per_s": float(sum(r for r, _ in out)),
         "peak_rss_mib_per_job": max(m for _, m in out),
