@@ -554,6 +554,8 @@ def test_multiplier_summary_spreads_over_runs():
     assert s.loc["cppo", "lam_final_min"] == 2.0 and s.loc["cppo", "lam_final_max"] == 6.0
     assert s.loc["cppo", "lam_final_median"] == 4.0
     assert s.loc["cppo", "eta_outside_min"] == 0.0 and s.loc["cppo", "eta_outside_max"] == 0.5
+    # eta = -7 (seed 2) is below every return; eta = 500 (seed 0) is above them: penalty on
+    assert s.loc["cppo", "penalty_off_min"] == 0.0 and s.loc["cppo", "penalty_off_max"] == 0.5
     assert s.loc["cppo", "eta_abs_max"] == 500.0
     assert s.loc["pg-cmdp", "eta_outside_max"] == 0.0
     assert T.multiplier_summary(T.multiplier_diagnostics(pd.DataFrame())).empty

@@ -463,13 +463,16 @@ MULTIPLIER_SUMMARY_COLUMNS = [
     "lam_final_max",
     "eta_outside_min",
     "eta_outside_max",
+    "penalty_off_min",
+    "penalty_off_max",
     "eta_abs_max",
 ]
 
 
 def multiplier_summary(diagnostics: pd.DataFrame) -> pd.DataFrame:
     """:func:`multiplier_diagnostics` per (algorithm, task): the spread over runs of the final
-    lambda and of the share of epochs with eta outside the returns, and the largest abs eta."""
+    lambda, of the share of epochs with eta outside the returns and of the share with no penalty,
+    and the largest abs eta."""
     if diagnostics.empty:
         return pd.DataFrame(columns=MULTIPLIER_SUMMARY_COLUMNS)
     out = (
@@ -481,6 +484,8 @@ def multiplier_summary(diagnostics: pd.DataFrame) -> pd.DataFrame:
             lam_final_max=("lam_final", "max"),
             eta_outside_min=("eta_outside", "min"),
             eta_outside_max=("eta_outside", "max"),
+            penalty_off_min=("penalty_off", "min"),
+            penalty_off_max=("penalty_off", "max"),
             eta_abs_max=("eta_abs_max", "max"),
         )
         .reset_index()
