@@ -128,13 +128,13 @@ def project_training(env_id: str, algo: str, steps: int, all_cores: bool) -> flo
     return steps / wall
 
 
-def _rate(rows: list[dict]) -> float | None:
+def _rate(rows: list[dict]) -> float:
     """Steps per second of a run from its progress rows, the first epoch left out."""
-    if len(rows) > 2:
-        return (rows[-1]["total_steps"] - rows[0]["total_steps"]) / (
-            rows[-1]["time"] - rows[0]["time"]
+    if len(rows) < 3:
+        raise ValueError(
+            f"a rate needs at least 3 epochs of progress; got {len(rows)} (raise --steps)"
         )
-    return None
+    return (rows[-1]["total_steps"] - rows[0]["total_steps"]) / (rows[-1]["time"] - rows[0]["time"])
 
 
 def seed_group(env_id: str, algo: str, steps: int, seeds: int, batched_critic: bool) -> float:
@@ -156,10 +156,8 @@ def seed_group(env_id: str, algo: str, steps: int, seeds: int, batched_critic: b
             progress_bar=False,
             batched_critic=batched_critic,
         )
-        rows = [read_progress(o / "progress.csv") for o in outs]
-    # Every run of the group shares the same wall clock.
-    first, last = rows[0][0], rows[0][-1]
-    return seeds * (last["total_steps"] - first["total_steps"]) / (last["time"] - first["time"])
+        # Every run of the group shares the same wall clock, so one run's rate times K.
+        return seeds * _rate(read_progress(outs[0] / "progress.csv"))
 
 
 def _single_job(env_id: str, algo: str, steps: int, seed: int, barrier, queue) -> None:

@@ -48,26 +48,18 @@ def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[d
             ps = [getattr(layers[j], attr) for layers in per_run]
             owners.append(ps)
             params.append(torch.stack([p.detach() for p in ps]).clone())
+    # A run whose optimiser has not stepped yet starts from zeros, as Adam's lazy state does.
     moments, steps = [], set()
     for ps in owners:
         states = [opt.state.get(p, {}) for opt, p in zip(optims, ps, strict=True)]
         steps |= {float(s["step"]) if s else 0.0 for s in states}
-        moments.append(
-            (
-                torch.stack(
-                    [
-                        s["exp_avg"] if s else torch.zeros_like(p)
-                        for s, p in zip(states, ps, strict=True)
-                    ]
-                ),
-                torch.stack(
-                    [
-                        s["exp_avg_sq"] if s else torch.zeros_like(p)
-                        for s, p in zip(states, ps, strict=True)
-                    ]
-                ),
+
+        def stacked(key: str, states=states, ps=ps) -> torch.Tensor:
+            return torch.stack(
+                [s[key] if s else torch.zeros_like(p) for s, p in zip(states, ps, strict=True)]
             )
-        )
+
+        moments.append((stacked("exp_avg"), stacked("exp_avg_sq")))
     if len(steps) != 1:
         raise RuntimeError(
             f"the critics' Adam step counts differ ({sorted(steps)}): a seed group fits runs that "

@@ -343,10 +343,8 @@ def text_boxes(fig: plt.Figure) -> list[dict[str, Any]]:
         for kind, axis in (("xtick", ax.xaxis), ("ytick", ax.yaxis)):
             lo, hi = sorted(axis.get_view_interval())
             for tick in axis.get_major_ticks() + axis.get_minor_ticks():
-                loc = tick.get_loc()
-                if (
-                    tick.label1.get_visible() and lo <= loc <= hi
-                ):  # ticks off the view are not drawn
+                # matplotlib keeps labels for ticks off the view; they are not drawn
+                if tick.label1.get_visible() and lo <= tick.get_loc() <= hi:
                     add(kind, tick.label1, i)
     return out
 
