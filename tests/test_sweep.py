@@ -147,9 +147,20 @@ def test_shipped_profiles_load_and_say_what_the_brief_says():
 
     all_algos = {"vpg", "trpo", "ppo", "pg-cmdp", "cppo", "cppo-code"}
     all_envs = {"Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Swimmer-v5", "Hopper-v5"}
-    assert set(lite.algos) == all_algos and set(lite.envs) == all_envs
+    # lite adds the authors' PG-CMDP and the study's cppo-tuned (issue 20) to the paper's six.
+    assert set(lite.algos) == all_algos | {"pg-cmdp-code", "cppo-tuned"}
+    assert set(lite.envs) == all_envs
     assert lite.seeds == (0, 1, 2, 3, 4) and lite.total_steps == 1_000_000
-    assert len(lite.jobs()) == 6 * 5 * 5
+    assert len(lite.jobs()) == 8 * 5 * 5
+    # cppo-tuned is exactly the configuration the sensitivity study's rule selected.
+    tuned = next(j for j in lite.jobs() if j.label == "cppo-tuned")
+    assert tuned.algo == "cppo"
+    assert tuned.overrides == {
+        "eta_rule": "gradient",
+        "eta_lr": 0.1,
+        "lambda_lr": 1e-5,
+        "penalty_normalization": "trajectory",
+    }
     assert {e.disturbance for e in lite.evaluations} >= {"mass", "noise", "fgsm", "critic", "mad"}
     assert all(e.episodes == 5 and not e.deterministic for e in lite.evaluations)
     assert all(e.levels_for(env) is None for e in lite.evaluations for env in lite.envs)
