@@ -499,6 +499,46 @@ def test_multiplier_diagnostics_flag_an_eta_outside_the_returns():
     assert T.multiplier_diagnostics(pd.DataFrame({"algo": ["ppo"]})).empty
 
 
+def test_departure_from_reference_finds_where_the_penalty_first_acts():
+    def run(algo, seed, rets, etas):
+        return [
+            {
+                "algo": algo,
+                "env_id": "Hopper-v5",
+                "seed": seed,
+                "epoch": ep,
+                "ret_mean": r,
+                "ret_min": r - 10.0,
+                "eta": e,
+            }
+            for ep, (r, e) in enumerate(zip(rets, etas, strict=True))
+        ]
+
+    ppo = [1.0, np.nan, 3.0, 4.0]  # epoch 1 had no complete episode
+    rows = run("ppo", 0, ppo, [np.nan] * 4) + run("ppo", 1, ppo, [np.nan] * 4)
+    # seed 0: eta below every return throughout, so the run is PPO's
+    rows += run("cppo-tuned", 0, ppo, [-100.0] * 4)
+    # seed 1: eta above the smallest return at epoch 2 (the penalty acts in that epoch's step),
+    # so the returns differ from epoch 3; epoch 1's eta counts for nothing (no return)
+    rows += run("cppo-tuned", 1, [1.0, np.nan, 3.0, 3.6], [-100.0, 1e9, 1e9, -100.0])
+    rows += run("cppo-tuned", 7, ppo, [-100.0] * 4)  # no PPO run of seed 7: not listed
+    d = T.departure_from_reference(pd.DataFrame(rows), final_fraction=0.5).set_index("seed")
+    assert list(d.index) == [0, 1]
+    assert bool(d.loc[0, "identical"]) and d.loc[0, "first_departure_epoch"] == -1
+    assert d.loc[0, "penalty_epochs"] == 0 and d.loc[0, "first_penalty_epoch"] == -1
+    assert not d.loc[1, "identical"]
+    assert d.loc[1, "penalty_epochs"] == 1 and d.loc[1, "first_penalty_epoch"] == 2
+    assert d.loc[1, "first_departure_epoch"] == 3
+    assert d.loc[1, "final_ret"] == pytest.approx(3.3) and d.loc[1, "final_ret_reference"] == 3.5
+    # a shorter run is not identical even if every common epoch matches
+    short = [
+        r for r in rows if not (r["algo"] == "cppo-tuned" and r["seed"] == 0 and r["epoch"] == 3)
+    ]
+    d = T.departure_from_reference(pd.DataFrame(short)).set_index("seed")
+    assert d.loc[0, "first_departure_epoch"] == -1 and not d.loc[0, "identical"]
+    assert T.departure_from_reference(pd.DataFrame({"algo": ["ppo"]})).empty
+
+
 def _lagrangian_progress(etas_by_seed: dict[int, list[float]], algo: str = "cppo") -> pd.DataFrame:
     rows = []
     for seed, etas in etas_by_seed.items():

@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from paper_repro.analysis.results import (
+    FINAL_FRACTION,
     env_family,
     order_rows,
     sorted_algos,
@@ -491,6 +492,84 @@ def multiplier_summary(diagnostics: pd.DataFrame) -> pd.DataFrame:
         .reset_index()
     )
     return order_rows(out)[MULTIPLIER_SUMMARY_COLUMNS]
+
+
+DEPARTURE_COLUMNS = [
+    "algo",
+    "reference",
+    "env_id",
+    "seed",
+    "epochs",
+    "penalty_epochs",
+    "first_penalty_epoch",
+    "first_departure_epoch",
+    "identical",
+    "final_ret",
+    "final_ret_reference",
+]
+
+
+def departure_from_reference(
+    progress: pd.DataFrame,
+    algo: str = "cppo-tuned",
+    reference: str = "ppo",
+    final_fraction: float = FINAL_FRACTION,
+) -> pd.DataFrame:
+    """When a CVaR-Lagrangian run leaves its base algorithm's run of the same seed, one row per
+    (task, seed) that both have (:data:`DEPARTURE_COLUMNS`).
+
+    While eta is at or below every return the penalty is zero and the policy step is the base
+    algorithm's, so a run of ``algo`` whose penalty is never on is its ``reference`` run of the
+    same seed (same random streams). ``penalty_epochs``: epochs whose eta is above the smallest
+    complete return; ``first_penalty_epoch``: the first of them (-1: none);
+    ``first_departure_epoch``: the first epoch whose ``ret_mean`` differs from the reference's
+    (-1: none over the common epochs; both NaN counts as equal); ``identical``: no departure and
+    as many epochs; ``final_ret``/``final_ret_reference``: the mean ``ret_mean`` over the last
+    ``max(1, ceil(final_fraction * epochs))`` epochs, as in :func:`load_best`.
+    """
+    need = {"algo", "env_id", "seed", "epoch", "ret_mean", "ret_min", "eta"}
+    if progress.empty or not need <= set(progress.columns):
+        return pd.DataFrame(columns=DEPARTURE_COLUMNS)
+    ref_runs = {
+        (env_id, int(seed)): g.sort_values("epoch")
+        for (env_id, seed), g in progress[progress["algo"] == reference].groupby(
+            ["env_id", "seed"], sort=False
+        )
+    }
+
+    def final(ret: pd.Series) -> float:
+        return float(ret.tail(max(1, math.ceil(final_fraction * len(ret)))).mean())
+
+    rows = []
+    for (env_id, seed), g in progress[progress["algo"] == algo].groupby(
+        ["env_id", "seed"], sort=False
+    ):
+        ref = ref_runs.get((env_id, int(seed)))
+        if ref is None:
+            continue
+        g = g.sort_values("epoch")
+        on = (g["eta"] > g["ret_min"]) & g["ret_min"].notna() & g["eta"].notna()
+        n = min(len(g), len(ref))
+        a, b = g["ret_mean"].to_numpy(float)[:n], ref["ret_mean"].to_numpy(float)[:n]
+        differs = np.flatnonzero(~((a == b) | (np.isnan(a) & np.isnan(b))))
+        rows.append(
+            {
+                "algo": algo,
+                "reference": reference,
+                "env_id": env_id,
+                "seed": int(seed),
+                "epochs": len(g),
+                "penalty_epochs": int(on.sum()),
+                "first_penalty_epoch": int(g["epoch"].to_numpy()[on.to_numpy()][0])
+                if on.any()
+                else -1,
+                "first_departure_epoch": int(g["epoch"].iloc[differs[0]]) if differs.size else -1,
+                "identical": bool(differs.size == 0 and len(g) == len(ref)),
+                "final_ret": final(g["ret_mean"]),
+                "final_ret_reference": final(ref["ret_mean"]),
+            }
+        )
+    return order_rows(pd.DataFrame(rows, columns=DEPARTURE_COLUMNS))
 
 
 MULTIPLIER_CURVE_COLUMNS = [
