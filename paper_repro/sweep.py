@@ -449,6 +449,22 @@ def _merge_tables(results: Path, profile: Profile, jobs: list[Job], states: dict
         write_table_atomic(target, pd.concat(frames, ignore_index=True))
 
 
+def _timings_from_log(results: Path) -> dict[str, dict[str, float]]:
+    """``{job id: {"train_seconds": s, "eval_seconds": s}}`` from the last successful train and
+    eval event of each job in ``results``' sweep log (the manifest's timing fields)."""
+    out: dict[str, dict[str, float]] = {}
+    try:
+        events = sweep_log(results, last=False)
+    except (OSError, ValueError):
+        return out
+    done = {"train": "trained", "eval": "evaluated"}
+    for ev in events:
+        stage = ev.get("event")
+        if stage in done and ev.get("state") == done[stage] and "seconds" in ev:
+            out.setdefault(str(ev.get("id")), {})[f"{stage}_seconds"] = ev["seconds"]
+    return out
+
+
 def sweep_log(results: str | Path, last: bool = True) -> list[dict[str, Any]]:
     """The events of ``<results>/sweep-log.jsonl`` (only the last sweep's, by default).
 
@@ -586,11 +602,13 @@ def _run_sweep(
     needs_eval = bool(prof.evaluations) or prof.risk is not None
     manifest_path = results / "manifest.json"
 
-    # Timings of stages run by earlier sweeps stay in the manifest while their output does.
+    # Timings of stages run by earlier sweeps stay in the manifest while their output does; a
+    # manifest that was lost or rebuilt elsewhere gets them back from the sweep log.
     try:
         earlier = {e["id"]: e for e in read_json(manifest_path).get("jobs", [])}
     except (OSError, ValueError, KeyError, TypeError):
         earlier = {}
+    logged = _timings_from_log(results)
     entries: dict[str, dict[str, Any]] = {}
     for j in all_jobs + reference_jobs:
         run_dir = j.run_dir(results)
@@ -608,7 +626,8 @@ def _run_sweep(
         if j.reference:
             _check_reference(entries[j.key], j, run_dir, prof)
             continue
-        state, before = entries[j.key]["state"], earlier.get(j.key, {})
+        state = entries[j.key]["state"]
+        before = {**logged.get(j.key, {}), **earlier.get(j.key, {})}
         for k in _KEPT_TIMINGS.get(state, ()):
             if k in before:
                 entries[j.key][k] = before[k]

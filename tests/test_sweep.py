@@ -319,6 +319,10 @@ def test_smoke_profile_end_to_end_local_then_everything_is_skipped(tmp_path):
     assert mtimes(tmp_path) == before  # nothing retrained or re-evaluated
     for k, df in tables(tmp_path).items():
         pd.testing.assert_frame_equal(df, before_tables[k])
+    # A lost manifest is rebuilt with the timings the sweep log recorded.
+    (tmp_path / "manifest.json").unlink()
+    assert sweep("smoke", results=tmp_path, progress=False).ok
+    assert manifest(tmp_path)["jobs"] == m["jobs"]
 
 
 def test_interrupted_local_sweep_resumes_to_the_results_of_an_uninterrupted_ray_sweep(tmp_path):
