@@ -106,6 +106,36 @@ def save_table(data: pd.DataFrame, figures_dir: str | os.PathLike, name: str) ->
 
 
 # -- helpers of the experiment figures --------------------------------------------------------
+def legend_below(fig: plt.Figure, axes: Any, fontsize: float = 8) -> Any:
+    """One legend for all of ``axes``, under the panels, then ``tight_layout`` around it.
+
+    With eight algorithms a legend inside a panel covers its curves, so the entries of every
+    panel (each label once, in order of appearance) go in rows under the figure, with as many
+    columns as fit its width. Returns the legend (None, after a plain ``tight_layout``, when no
+    panel has a labelled artist).
+    """
+    handles, labels = [], []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels and not lab.startswith("_"):
+                handles.append(h)
+                labels.append(lab)
+    if not handles:
+        fig.tight_layout()
+        return None
+    renderer = fig.canvas.get_renderer()
+    for ncol in range(len(labels), 0, -1):
+        legend = fig.legend(
+            handles, labels, loc="lower center", ncol=ncol, fontsize=fontsize, frameon=False
+        )
+        box = legend.get_window_extent(renderer)
+        if box.width <= 0.98 * fig.bbox.width or ncol == 1:
+            break
+        legend.remove()
+    fig.tight_layout(rect=(0, box.height / fig.bbox.height + 0.01, 1, 1))
+    return legend
+
+
 def plot_band(
     ax: Any,
     curves: pd.DataFrame,

@@ -877,6 +877,36 @@ def assert_no_overprinted_text(layout: Path, figure_names: list[str]) -> None:
         )
 
 
+def test_legend_below_lists_each_label_once_under_the_panels_and_fits_the_width():
+    import matplotlib.pyplot as plt
+
+    from paper_repro.plotting import legend_below, overlapping_texts, text_boxes
+
+    names = [f"algorithm number {k}, a long label" for k in range(8)]
+    for width in (24.0, 6.0):
+        fig, axes = plt.subplots(1, 2, figsize=(width, 3), squeeze=False)
+        for j, ax in enumerate(axes.flat):
+            for k, lab in enumerate(names[: 6 + 2 * j]):  # the second panel has two more
+                ax.plot([0, 1], [k, k + j], label=lab)
+            ax.axvline(0.5, label="_hidden")
+            ax.set_title(f"panel {j}")
+        legend = legend_below(fig, axes)
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        assert [t.get_text() for t in legend.get_texts()] == names
+        box = legend.get_window_extent(renderer)
+        assert box.width <= fig.bbox.width
+        lowest = min(ax.get_tightbbox(renderer).y0 for ax in axes.flat)
+        assert box.y1 <= lowest + 1.0  # under every panel, tick labels included
+        assert not overlapping_texts(text_boxes(fig))
+        ncol = legend._ncols
+        plt.close(fig)
+        assert (ncol == 8) if width == 24.0 else (ncol < 8)
+    fig, ax = plt.subplots()
+    assert legend_below(fig, ax) is None and not fig.legends
+    plt.close(fig)
+
+
 def test_the_layout_check_sees_crowded_tick_labels_and_ignores_undrawn_ones():
     import matplotlib.pyplot as plt
 
