@@ -110,8 +110,8 @@ def legend_below(fig: plt.Figure, axes: Any, fontsize: float = 8) -> Any:
     """One legend for all of ``axes``, under the panels, then ``tight_layout`` around it.
 
     With eight algorithms a legend inside a panel covers its curves, so the entries of every
-    panel (each label once, in order of appearance) go in rows under the figure, with as many
-    columns as fit its width. Returns the legend (None, after a plain ``tight_layout``, when no
+    panel (each label once; algorithms in palette order, other entries after them) go in rows
+    under the figure, with as many columns as fit its width. Returns the legend (None, after a plain ``tight_layout``, when no
     panel has a labelled artist).
     """
     handles, labels = [], []
@@ -123,6 +123,12 @@ def legend_below(fig: plt.Figure, axes: Any, fontsize: float = 8) -> Any:
     if not handles:
         fig.tight_layout()
         return None
+    palette = list(ALGO_LABELS.values())  # algorithms in palette order, other entries after
+    order = sorted(
+        range(len(labels)),
+        key=lambda i: (palette.index(labels[i]) if labels[i] in palette else len(palette), i),
+    )
+    handles, labels = [handles[i] for i in order], [labels[i] for i in order]
     renderer = fig.canvas.get_renderer()
     for ncol in range(len(labels), 0, -1):
         legend = fig.legend(

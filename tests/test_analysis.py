@@ -880,7 +880,7 @@ def assert_no_overprinted_text(layout: Path, figure_names: list[str]) -> None:
 def test_legend_below_lists_each_label_once_under_the_panels_and_fits_the_width():
     import matplotlib.pyplot as plt
 
-    from paper_repro.plotting import legend_below, overlapping_texts, text_boxes
+    from paper_repro.plotting import algo_label, legend_below, overlapping_texts, text_boxes
 
     names = [f"algorithm number {k}, a long label" for k in range(8)]
     for width in (24.0, 6.0):
@@ -904,6 +904,10 @@ def test_legend_below_lists_each_label_once_under_the_panels_and_fits_the_width(
         assert (ncol == 8) if width == 24.0 else (ncol < 8)
     fig, ax = plt.subplots()
     assert legend_below(fig, ax) is None and not fig.legends
+    for lab in ("training mass", algo_label("cppo"), algo_label("vpg")):
+        ax.plot([0, 1], [0, 1], label=lab)
+    got = [t.get_text() for t in legend_below(fig, ax).get_texts()]
+    assert got == [algo_label("vpg"), algo_label("cppo"), "training mass"]  # palette order
     plt.close(fig)
 
 
