@@ -111,8 +111,8 @@ def legend_below(fig: plt.Figure, axes: Any, fontsize: float = 8) -> Any:
 
     With eight algorithms a legend inside a panel covers its curves, so the entries of every
     panel (each label once; algorithms in palette order, other entries after them) go in rows
-    under the figure, with as many columns as fit its width. Returns the legend (None, after a plain ``tight_layout``, when no
-    panel has a labelled artist).
+    under the figure, with as many columns as fit its width. Returns the legend (None, after a
+    plain ``tight_layout``, when no panel has a labelled artist).
     """
     handles, labels = [], []
     for ax in np.ravel(axes):

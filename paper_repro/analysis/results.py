@@ -352,6 +352,14 @@ def load_progress(
     return order_rows(pd.concat(frames, ignore_index=True), extra=["epoch"])
 
 
+def final_return(ret: pd.Series, final_fraction: float = FINAL_FRACTION) -> float:
+    """The mean of a run's epoch returns ``ret`` over its last ``max(1, ceil(final_fraction *
+    epochs))`` epochs (NaN epochs skipped; NaN for a run without epochs)."""
+    if not len(ret):
+        return math.nan
+    return float(ret.tail(max(1, math.ceil(final_fraction * len(ret)))).mean())
+
+
 def load_best(
     results: str | os.PathLike,
     envs: Sequence[str] | None = None,
@@ -375,7 +383,6 @@ def load_best(
         p = results / r.run_dir / "progress.csv"
         prog = read_table(p) if p.is_file() else pd.DataFrame(columns=["epoch", "ret_mean"])
         ret = pd.to_numeric(prog["ret_mean"], errors="coerce")
-        n_last = max(1, math.ceil(final_fraction * len(prog)))
         best_epoch = (
             int(prog["epoch"].iloc[int(np.nanargmax(ret.to_numpy()))]) if ret.notna().any() else -1
         )
@@ -387,7 +394,7 @@ def load_best(
                 "run_dir": r.run_dir,
                 "best_ret_mean": r.best_ret_mean,
                 "best_epoch": best_epoch,
-                "final_ret": float(ret.tail(n_last).mean()) if len(ret) else math.nan,
+                "final_ret": final_return(ret, final_fraction),
                 "epochs": len(prog),
                 "total_steps": int(prog["total_steps"].max()) if len(prog) else 0,
             }

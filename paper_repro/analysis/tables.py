@@ -30,6 +30,7 @@ import pandas as pd
 from paper_repro.analysis.results import (
     FINAL_FRACTION,
     env_family,
+    final_return,
     order_rows,
     sorted_algos,
     sorted_envs,
@@ -413,6 +414,17 @@ def within_rank(
 LAGRANGIAN_ALGOS = ("cppo", "cppo-tuned", "pg-cmdp")
 
 
+def penalty_acts(progress: pd.DataFrame) -> pd.Series:
+    """Per epoch row: whether the CVaR penalty acted, i.e. eta lies above the smallest complete
+    return, so that (eta - D_i)^+ > 0 for some trajectory (False where either is missing). Where
+    it did not, the policy step is the base algorithm's."""
+    return (
+        (progress["eta"] > progress["ret_min"])
+        & progress["eta"].notna()
+        & progress["ret_min"].notna()
+    )
+
+
 def multiplier_diagnostics(
     progress: pd.DataFrame, algos: Sequence[str] = LAGRANGIAN_ALGOS
 ) -> pd.DataFrame:
@@ -448,7 +460,7 @@ def multiplier_diagnostics(
                 "lam_final": float(g["lam"].iloc[-1]),
                 "lam_max": float(g["lam"].max()),
                 "eta_outside": float(((eta < lo) | (eta > hi)).mean()) if has.any() else math.nan,
-                "penalty_off": float((eta <= lo).mean()) if has.any() else math.nan,
+                "penalty_off": float((~penalty_acts(g)[has]).mean()) if has.any() else math.nan,
                 "eta_abs_max": float(g["eta"].abs().max()),
             }
         )
@@ -520,12 +532,12 @@ def departure_from_reference(
 
     While eta is at or below every return the penalty is zero and the policy step is the base
     algorithm's, so a run of ``algo`` whose penalty is never on is its ``reference`` run of the
-    same seed (same random streams). ``penalty_epochs``: epochs whose eta is above the smallest
-    complete return; ``first_penalty_epoch``: the first of them (-1: none);
+    same seed (same random streams). ``penalty_epochs``: epochs where :func:`penalty_acts`;
+    ``first_penalty_epoch``: the first of them (-1: none);
     ``first_departure_epoch``: the first epoch whose ``ret_mean`` differs from the reference's
     (-1: none over the common epochs; both NaN counts as equal); ``identical``: no departure and
     as many epochs; ``final_ret``/``final_ret_reference``: the mean ``ret_mean`` over the last
-    ``max(1, ceil(final_fraction * epochs))`` epochs, as in :func:`load_best`.
+    ``max(1, ceil(final_fraction * epochs))`` epochs (:func:`.results.final_return`).
     """
     need = {"algo", "env_id", "seed", "epoch", "ret_mean", "ret_min", "eta"}
     if progress.empty or not need <= set(progress.columns):
@@ -537,9 +549,6 @@ def departure_from_reference(
         )
     }
 
-    def final(ret: pd.Series) -> float:
-        return float(ret.tail(max(1, math.ceil(final_fraction * len(ret)))).mean())
-
     rows = []
     for (env_id, seed), g in progress[progress["algo"] == algo].groupby(
         ["env_id", "seed"], sort=False
@@ -548,7 +557,7 @@ def departure_from_reference(
         if ref is None:
             continue
         g = g.sort_values("epoch")
-        on = (g["eta"] > g["ret_min"]) & g["ret_min"].notna() & g["eta"].notna()
+        on = penalty_acts(g)
         n = min(len(g), len(ref))
         a, b = g["ret_mean"].to_numpy(float)[:n], ref["ret_mean"].to_numpy(float)[:n]
         differs = np.flatnonzero(~((a == b) | (np.isnan(a) & np.isnan(b))))
@@ -560,13 +569,11 @@ def departure_from_reference(
                 "seed": int(seed),
                 "epochs": len(g),
                 "penalty_epochs": int(on.sum()),
-                "first_penalty_epoch": int(g["epoch"].to_numpy()[on.to_numpy()][0])
-                if on.any()
-                else -1,
+                "first_penalty_epoch": int(g.loc[on, "epoch"].iloc[0]) if on.any() else -1,
                 "first_departure_epoch": int(g["epoch"].iloc[differs[0]]) if differs.size else -1,
                 "identical": bool(differs.size == 0 and len(g) == len(ref)),
-                "final_ret": final(g["ret_mean"]),
-                "final_ret_reference": final(ref["ret_mean"]),
+                "final_ret": final_return(g["ret_mean"], final_fraction),
+                "final_ret_reference": final_return(ref["ret_mean"], final_fraction),
             }
         )
     return order_rows(pd.DataFrame(rows, columns=DEPARTURE_COLUMNS))
