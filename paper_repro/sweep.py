@@ -582,6 +582,38 @@ def _expected_rows(spec: dict[str, Any], kind: str, env_id: str) -> int:
     return len(default_levels(spec["disturbance"], env_id))
 
 
+def _merged_path(results: Path, f: dict[str, Any]) -> Path:
+    """The merged table a per-run table ``f`` (of :func:`_eval_files`) goes into."""
+    if f["kind"] == "eval":
+        return results / "eval" / f"{f['spec']['disturbance']}.csv"
+    return results / "risk.csv"
+
+
+def _per_run_tables(results: Path, profile: Profile, job: Job) -> list[tuple[Path, Any, Path]]:
+    """``(merged table, table, file)`` for each per-run table of an evaluated ``job``, each
+    validated (``evaluate.read_eval_table`` and its number of rows). Raises
+    :class:`~paper_repro.io.CorruptFile` for the first one that is missing, cut, malformed or
+    of an earlier version: the sweep evaluates that job again."""
+    from paper_repro.evaluate import read_eval_table
+
+    redo = "the sweep evaluates the run again"
+    ev_dir = job.run_dir(results) / "eval"
+    frames = []
+    for f in _eval_files(profile, job):
+        path = ev_dir / f["file"]
+        if not path.is_file():
+            raise CorruptFile(path, "missing", redo)
+        try:
+            table = read_eval_table(path, f["kind"])
+        except CorruptFile as err:
+            raise CorruptFile(err.path, err.problem, redo) from None
+        want = _expected_rows(f["spec"], f["kind"], job.env_id)
+        if len(table) != want:
+            raise CorruptFile(path, f"{len(table)} rows for {want}", redo)
+        frames.append((_merged_path(results, f), table, path))
+    return frames
+
+
 def _merge_tables(
     results: Path, profile: Profile, jobs: list[Job], states: dict[str, str]
 ) -> dict[str, str]:
@@ -599,39 +631,16 @@ def _merge_tables(
     """
     import pandas as pd
 
-    from paper_repro.evaluate import read_eval_table
-
-    done = [j for j in jobs if states[j.key] == "evaluated"]
     groups: dict[Path, list[tuple[pd.DataFrame, Path, Job]]] = {}
     bad: dict[str, str] = {}
-    for j in done:
-        ev_dir = j.run_dir(results) / "eval"
-        frames = []
-        for f in _eval_files(profile, j):
-            target = (
-                results / "eval" / f"{f['spec']['disturbance']}.csv"
-                if f["kind"] == "eval"
-                else results / "risk.csv"
-            )
-            groups.setdefault(target, [])
-            path = ev_dir / f["file"]
-            try:
-                if not path.is_file():
-                    raise CorruptFile(path, "missing", "the sweep evaluates the run again")
-                table = read_eval_table(path, f["kind"])
-                want = _expected_rows(f["spec"], f["kind"], j.env_id)
-                if len(table) != want:
-                    raise CorruptFile(
-                        path, f"{len(table)} rows for {want}", "the sweep evaluates the run again"
-                    )
-            except CorruptFile as err:
-                bad[j.key] = str(err)
-                break
-            frames.append((target, table, path))
-        if j.key in bad:
+    for j in (j for j in jobs if states[j.key] == "evaluated"):
+        try:
+            frames = _per_run_tables(results, profile, j)
+        except CorruptFile as err:
+            bad[j.key] = str(err)
             continue
         for target, table, path in frames:
-            groups[target].append((table, path, j))
+            groups.setdefault(target, []).append((table, path, j))
     for target, tables in groups.items():
         out = []
         for f, p, job in tables:
@@ -755,6 +764,11 @@ def sweep_plan(
             "reference": bool(j.reference),
             "error": None,
         }
+        if entry["state"] == "evaluated" and needs_eval:
+            try:
+                _per_run_tables(results, prof, j)
+            except CorruptFile as err:  # the sweep evaluates it again (see _merge_tables)
+                entry["state"], entry["error"] = "trained", str(err)
         entry["on_disk"] = entry["state"]
         if j.reference:
             _check_reference(entry, j, run_dir, prof)

@@ -115,19 +115,17 @@ def test_a_profile_given_as_a_path_keeps_its_results_beside_it(tmp_path):
 
 
 def test_sweep_dry_run_lists_each_job_with_its_state_and_writes_nothing(tmp_path, capsys):
-    prof = tiny_profile(algos=["ppo", "cppo", "vpg"])
-    path = write_profile(tmp_path, prof)
-    fingerprint = load_profile(path).eval_fingerprint()
+    from paper_repro.sweep import sweep
+
     results = tmp_path / "results"
     runs = results / "runs"
-    # ppo: trained and evaluated; cppo: trained only; vpg: its training failed (manifest).
-    for algo in ("ppo", "cppo"):
-        (runs / algo / "Hopper-v5" / "seed0").mkdir(parents=True)
-        (runs / algo / "Hopper-v5" / "seed0" / "done.json").write_text("{}")
-    (runs / "ppo" / "Hopper-v5" / "seed0" / "eval").mkdir()
-    (runs / "ppo" / "Hopper-v5" / "seed0" / "eval" / "done.json").write_text(
-        json.dumps({"fingerprint": fingerprint})
-    )
+    # ppo: trained and evaluated (by a sweep); cppo: trained only; vpg: its training failed
+    # (manifest).
+    ppo_only = write_profile(tmp_path, tiny_profile(algos=["ppo"]))
+    assert sweep(ppo_only, results=results, progress=False).ok
+    path = write_profile(tmp_path, tiny_profile(algos=["ppo", "cppo", "vpg"]))
+    (runs / "cppo" / "Hopper-v5" / "seed0").mkdir(parents=True)
+    (runs / "cppo" / "Hopper-v5" / "seed0" / "done.json").write_text("{}")
     failed = {"id": "vpg/Hopper-v5/seed0", "state": "failed", "error": "TrainingDiverged: NaN"}
     (results / "manifest.json").write_text(json.dumps({"jobs": [failed]}))
     before = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*"))

@@ -442,6 +442,33 @@ def test_a_changed_evaluation_redoes_only_the_tables_that_changed(tmp_path, monk
     assert again.ok and all(r == [] for r in again.ran.values())
 
 
+def test_a_table_of_an_earlier_version_is_evaluated_again_and_the_dry_run_says_so(tmp_path):
+    # A per-run risk table written before vfr_mc_099 existed (the frozen code of a running
+    # study writes such tables): not a finished evaluation for this code, in the dry run too.
+    from paper_repro.evaluate import read_eval_table
+    from paper_repro.io import CorruptFile
+    from paper_repro.sweep import sweep_plan
+
+    prof = tiny_profile(algos=["ppo"])
+    path = write_profile(tmp_path, prof)
+    results = tmp_path / "res"
+    assert sweep(path, results=results, progress=False).ok
+    key = parse_profile(prof).jobs()[0].key
+    ev = parse_profile(prof).jobs()[0].run_dir(results) / "eval"
+    risk, merged = ev / "risk.final.csv", results / "risk.csv"
+    made = {p: p.read_bytes() for p in (risk, merged, ev / "mass.final.csv")}
+    pd.read_csv(risk).drop(columns="vfr_mc_099").to_csv(risk, index=False)
+    with pytest.raises(CorruptFile, match=r"earlier version .*\(no vfr_mc_099 column\)"):
+        read_eval_table(risk, "risk")
+    _, plan = sweep_plan(path, results)
+    assert plan[0]["on_disk"] == "trained"
+    assert "risk.final.csv" in plan[0]["error"] and "the sweep evaluates" in plan[0]["error"]
+    again = sweep(path, results=results, progress=False)
+    assert again.ok and again.ran[key] == ["eval"]
+    assert {p: p.read_bytes() for p in made} == made  # recomputed exactly, the rest untouched
+    assert sweep_plan(path, results)[1][0]["state"] == "evaluated"
+
+
 def test_interrupted_local_sweep_resumes_to_the_results_of_an_uninterrupted_ray_sweep(tmp_path):
     path = write_profile(tmp_path, tiny_profile())
     # Uninterrupted, with Ray on a local instance (2 CPUs).
