@@ -323,7 +323,6 @@ def run(
         "versions": package_versions(),
         "git": git_commit(),
         "steps": steps,
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "envs": {},
     }
     for env_id in envs:

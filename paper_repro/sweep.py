@@ -700,14 +700,15 @@ def stages_run(results: str | Path) -> dict[str, list[str]]:
 
 
 def make_portable(results: str | Path) -> list[Path]:
-    """Rewrite a results folder made by an older version so that it holds no absolute path.
+    """Rewrite a results folder made by an older version so that it holds no absolute path
+    and no clock time.
 
     Older versions wrote each run's absolute folder into the ``run_dir`` column of its
-    evaluation tables (and an evaluation time into ``eval/done.json``). This rewrites that
-    column as the run's folder relative to ``results`` (a table in ``<run>/eval/`` or
-    ``<run>/eval/cache/`` belongs to ``<run>``) and drops the time; every other byte of every
-    row stays as it is. The merged tables and the manifest are rebuilt by the next sweep.
-    Returns the files it changed.
+    evaluation tables, and clock times into ``eval/done.json``, the run's ``done.json``
+    (``finished``) and ``meta.json`` (``started``). This rewrites that column as the run's
+    folder relative to ``results`` (a table in ``<run>/eval/`` or ``<run>/eval/cache/`` belongs
+    to ``<run>``) and drops the times; every other byte of every row stays as it is. The merged
+    tables and the manifest are rebuilt by the next sweep. Returns the files it changed.
     """
     results = Path(results)
     changed = []
@@ -723,13 +724,17 @@ def make_portable(results: str | Path) -> list[Path]:
         write_table_atomic(table, df)
         if table.read_bytes() != before:
             changed.append(table)
-    for marker in sorted(results.glob("runs/**/eval/done.json")):
-        d = read_json(marker)
-        if "finished" in d:
-            d.pop("finished")
-            write_json_atomic(marker, d)
-            changed.append(marker)
-    return changed
+    # Clock times: when an evaluation or a training finished, when a training started (the
+    # durations stay, in progress.csv and the manifest; the times are in the sweep log).
+    clock_times = {"eval/done.json": "finished", "done.json": "finished", "meta.json": "started"}
+    for name, key in clock_times.items():
+        for marker in sorted(results.glob(f"runs/**/{name}")):
+            d = read_json(marker)
+            if key in d:
+                d.pop(key)
+                write_json_atomic(marker, d)
+                changed.append(marker)
+    return sorted(set(changed))
 
 
 def sweep_plan(

@@ -601,7 +601,6 @@ def _start_run(cfg: BaseConfig, out: Path, mode: str, trainer: dict[str, Any]) -
             "versions": package_versions(),
             "git": git_commit(),
             "platform": platform.platform(),
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "trainer": trainer,
         },
     )
@@ -846,7 +845,6 @@ def _write_final(r: _Run) -> None:
             "epochs": cfg.epochs,
             "total_steps": cfg.epochs * cfg.steps_per_epoch,
             "best_ret_mean": r.best_ret,
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         },
     )
 

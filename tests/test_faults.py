@@ -56,8 +56,8 @@ def run_cli(args: list[str], cwd: Path, fault: str | None) -> subprocess.Complet
 
 
 def stable_files(folder: Path) -> dict[str, object]:
-    """Every file under ``folder`` by relative path, as the bytes that must match (JSON and
-    progress files without their wall-time fields)."""
+    """Every file under ``folder`` by relative path, as the bytes that must match (progress
+    files without their wall-time columns, the manifest without its stage durations)."""
     out: dict[str, object] = {}
     for p in sorted(folder.rglob("*")):
         if not p.is_file() or p.name in UNSTABLE or p.name.endswith(".lock"):
@@ -70,8 +70,6 @@ def stable_files(folder: Path) -> dict[str, object]:
             out[rel] = [[row.split(",")[i] for i in keep] for row in lines]
         elif p.suffix == ".json":
             d = json.loads(p.read_text())
-            for k in ("finished", "started"):
-                d.pop(k, None)
             for job in d.get("jobs", []):  # the manifest's stage timings
                 job.pop("train_seconds", None)
                 job.pop("eval_seconds", None)

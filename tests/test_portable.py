@@ -3,6 +3,8 @@ tables and figures, holds no absolute path, and regenerating it changes no file.
 
 from __future__ import annotations
 
+import json
+import re
 import shutil
 from pathlib import Path
 
@@ -11,7 +13,7 @@ import pytest
 from test_sweep import tiny_profile, write_profile
 
 from paper_repro.io import atomic_write, portable_path, read_table, write_table_atomic
-from paper_repro.notebooks import NOTEBOOKS, run_notebook
+from paper_repro.notebooks import NOTEBOOKS, REPO, run_notebook
 from paper_repro.sweep import LOG_NAME, make_portable, sweep
 
 UNTRACKED = (LOG_NAME, ".sweep.lock", "checkpoint.safetensors")
@@ -64,12 +66,30 @@ def two_places(tmp_path_factory):
     return first, second
 
 
-def test_no_tracked_file_holds_an_absolute_path(two_places):
+CLOCK_TIME = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d")
+
+
+def test_no_tracked_file_holds_an_absolute_path_or_a_clock_time(two_places):
     first, _ = two_places
     for rel, (data, _) in snapshot(first / "results").items():
         if rel.endswith((".csv", ".json")):
             assert str(first) not in data.decode(), rel
             assert "/tmp" not in data.decode(), rel
+            assert not CLOCK_TIME.search(data.decode()), rel
+
+
+def test_the_shipped_results_and_benchmarks_hold_no_clock_time():
+    """What a clone holds (the results folders' JSON records, the benchmark results) never
+    changes with the hour it was made at."""
+    tracked = [
+        p
+        for folder in (REPO / "results", REPO / "benchmarks" / "results")
+        for p in sorted(folder.rglob("*.json"))
+        if "cache" not in p.parts and p.name not in UNTRACKED
+    ]
+    assert len(tracked) > 400  # the lite grid alone has 200 runs
+    stamped = [portable_path(p, REPO) for p in tracked if CLOCK_TIME.search(p.read_text())]
+    assert not stamped, f"{len(stamped)} files hold a clock time, e.g. {stamped[:3]}"
 
 
 def test_a_copied_results_folder_gives_the_same_tables_and_figures(two_places):
@@ -110,8 +130,14 @@ def test_make_portable_migrates_absolute_paths_of_older_versions(two_places, tmp
         df = read_table(table)
         df["run_dir"] = "/somewhere/else/" + portable_path(table.parent.parent, old)
         write_table_atomic(table, df)
+    # ... and clock times into the run's records.
+    stamped = [*old.glob("runs/**/meta.json"), *old.glob("runs/**/done.json")]
+    for record in stamped:
+        d = json.loads(record.read_text())
+        d["started" if record.name == "meta.json" else "finished"] = "2026-12-13T16:45:19"
+        record.write_text(json.dumps(d, indent=2, sort_keys=True) + "\n")
     changed = make_portable(old)
-    assert len(changed) == len(list(old.glob("runs/**/eval/*.csv")))
+    assert len(changed) == len(list(old.glob("runs/**/eval/*.csv"))) + len(stamped)
     assert contents(snapshot(old)) == expected
     assert make_portable(old) == []
 

@@ -141,7 +141,8 @@ def test_run_killed_while_saving_its_final_files_finishes_on_resume(tmp_path, ca
     train("cppo-code", out=tmp_path / "cut", **kw)
     cut = tmp_path / "cut"
     final = (cut / "policy_final.safetensors").read_bytes()
-    done = json.loads((cut / "done.json").read_text())
+    done = (cut / "done.json").read_bytes()
+    assert done == (tmp_path / "full" / "done.json").read_bytes()  # no clock time in it
     (cut / "policy_final.safetensors").unlink()
     (cut / "done.json").unlink()
     assert (cut / "checkpoint.safetensors").exists()
@@ -149,10 +150,7 @@ def test_run_killed_while_saving_its_final_files_finishes_on_resume(tmp_path, ca
     assert res.finished_from_checkpoint and res.complete and not res.already_complete
     assert (cut / "policy_final.safetensors").read_bytes() == final
     assert (tmp_path / "full" / "policy_final.safetensors").read_bytes() == final
-    again = json.loads((cut / "done.json").read_text())
-    assert {k: v for k, v in again.items() if k != "finished"} == {
-        k: v for k, v in done.items() if k != "finished"
-    }
+    assert (cut / "done.json").read_bytes() == done
     assert len(read_progress(cut / "progress.csv")) == 3
     # The CLI says what it did, and reports success only for a finished folder.
     (cut / "done.json").unlink()
