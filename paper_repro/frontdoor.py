@@ -402,6 +402,15 @@ STUDY_SUMMARY = "paper_hopper_summary.json"
 STUDY_RUNS = 60
 
 
+def _seed_range(seeds: list[int]) -> str:
+    """'seeds 0-2' for consecutive seeds, else the list."""
+    if not seeds:
+        return "none yet"
+    if seeds == list(range(seeds[0], seeds[-1] + 1)) and len(seeds) > 1:
+        return f"seeds {seeds[0]}-{seeds[-1]}"
+    return ("seed " if len(seeds) == 1 else "seeds ") + ", ".join(map(str, seeds))
+
+
 def study_block(figures_dir: str | os.PathLike) -> str:
     """The "At the paper's budget: Hopper" findings, from ``figures/paper-hopper/``: how much of
     the grid is done, Table 1's Hopper column, the primary verdict in one sentence, each
@@ -410,11 +419,26 @@ def study_block(figures_dir: str | os.PathLike) -> str:
     summary = json.loads(_read(folder, STUDY_SUMMARY).read_text())
     done = sum(summary.get("finished_runs", {}).values())
     rows = summary.get("table1_hopper", [])
+    seeds = summary.get("analysed_seeds")
+    waiting = summary.get("waiting_runs", 0)
+    analysed = (
+        f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished in "
+        "all six cells "
+        f"({_seed_range(seeds)})"
+        + (
+            f"; {waiting} finished run{'s' if waiting != 1 else ''} of the next seed "
+            f"wait{'s' if waiting == 1 else ''} for its other cells."
+            if waiting
+            else "."
+        )
+        if seeds is not None and done < STUDY_RUNS
+        else ""
+    )
     lines = [
-        f"**Status: {done} of {STUDY_RUNS} runs trained and evaluated** ({summary.get('caption', '')}). "
-        "The study runs seed by seed, so a partial grid compares like with like; every verdict "
-        "below is the pre-registered analysis of the runs there are, and with fewer than 3 seeds "
-        "per cell it is undecided by construction.",
+        f"**Status: {done} of {STUDY_RUNS} runs trained and evaluated** ({summary.get('caption', '')})."
+        f"{analysed} The study runs seed by seed, so a partial grid compares like with like; "
+        "every verdict below is the pre-registered analysis of those runs, and with fewer than "
+        "3 seeds per cell it is undecided by construction.",
         "",
         "| cell | what it is | paper | lite (1M x 5) | best-policy, 3M | final, 3M |",
         "|---|---|---|---|---|---|",

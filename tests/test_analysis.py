@@ -1505,3 +1505,23 @@ def test_paper_hopper_claims_on_a_made_up_grid():
     dof = (v1 + v2) ** 2 / (v1**2 / 9 + v2**2 / 9)
     assert w["p_value"] == pytest.approx(2 * stats.t.sf(abs(t), dof), rel=1e-9)
     assert w["verdict"] == "does not hold"  # our made-up mean 3000 is far below 3144.6 +- 50
+
+
+def test_a_partial_study_is_analysed_on_the_seeds_complete_in_every_cell():
+    from paper_repro.profiles import load_profile
+
+    cells = C.paper_hopper_cells()
+    # The six cells are the profile's own (any order), nothing more.
+    assert sorted(cells) == sorted(load_profile("paper-hopper").algos)
+    # Seeds 0-2 everywhere; seed 3 only in the first two cells; trpo's seed 2 is trained but
+    # not evaluated yet; a Walker2d run of seed 2 does not count for Hopper.
+    best = pd.DataFrame(
+        [{"algo": a, "env_id": "Hopper-v5", "seed": s} for a in cells for s in range(3)]
+        + [{"algo": a, "env_id": "Hopper-v5", "seed": 3} for a in cells[:2]]
+    )
+    none = best[~((best["algo"] == "trpo") & (best["seed"] == 2))]
+    assert C.complete_seeds(best, best, cells) == [0, 1, 2]
+    assert C.complete_seeds(best, none, cells) == [0, 1]
+    walker = none.assign(env_id="Walker2d-v5")
+    assert C.complete_seeds(best, walker, cells) == []
+    assert C.complete_seeds(best, pd.DataFrame(), cells) == []

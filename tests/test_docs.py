@@ -224,3 +224,39 @@ def test_the_paper_budget_section_matches_its_figures():
         "docs/results.md's paper-budget section differs from figures/paper-hopper/: run "
         "`make figures` (or paper_repro.frontdoor.update_block) to rewrite it"
     )
+
+
+@pytest.mark.parametrize(
+    "finished, seeds, waiting, says",
+    [
+        (
+            19,
+            [0, 1, 2],
+            1,
+            "uses the 3 seeds finished in all six cells (seeds 0-2); 1 finished "
+            "run of the next seed waits for its other cells.",
+        ),  # fmt: skip
+        (24, [0, 1, 2, 3], 0, "uses the 4 seeds finished in all six cells (seeds 0-3). The"),
+        (6, [0], 0, "uses the 1 seed finished in all six cells (seed 0)."),
+        (60, list(range(10)), 0, None),  # complete: nothing is left out
+    ],
+)
+def test_the_paper_budget_status_says_which_seeds_the_analysis_uses(
+    tmp_path, finished, seeds, waiting, says
+):
+    from paper_repro.frontdoor import STUDY_FIGURES, STUDY_SUMMARY, study_block
+
+    (tmp_path / STUDY_FIGURES).mkdir()
+    summary = {
+        "caption": "profile paper-hopper",
+        "finished_runs": {"ppo": finished},
+        "analysed_seeds": seeds,
+        "waiting_runs": waiting,
+    }
+    (tmp_path / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
+    status = study_block(tmp_path).splitlines()[0]
+    assert status.startswith(f"**Status: {finished} of 60 runs trained and evaluated**")
+    if says is None:
+        assert "The analysis uses" not in status
+    else:
+        assert says in status

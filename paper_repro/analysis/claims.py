@@ -581,6 +581,33 @@ def paper_hopper_plan() -> list[tuple[str, str, str, str, str, bool]]:
     return plan
 
 
+def paper_hopper_cells() -> list[str]:
+    """The study's six cells, in the profile's order of the plan (targets and baselines of
+    :func:`paper_hopper_plan`, the paper's published numbers aside)."""
+    cells: list[str] = []
+    for _, t, b, *_ in paper_hopper_plan():
+        cells += [c for c in (t, b) if not c.startswith("paper:") and c not in cells]
+    return cells
+
+
+def complete_seeds(
+    best: pd.DataFrame, evaluated: pd.DataFrame, cells: list[str], env: str = "Hopper-v5"
+) -> list[int]:
+    """The seeds whose run is trained (a row of ``best``) and evaluated (a row of
+    ``evaluated``, e.g. the ``none`` table) in every one of ``cells`` on ``env``. A study that
+    trains seed by seed compares like with like only on these: a partial grid's runs of a seed
+    whose other cells are still training are left out of its analysis until they are there."""
+
+    def seeds(df: pd.DataFrame, cell: str) -> set[int]:
+        if df.empty:
+            return set()
+        sel = df[(df["algo"] == cell) & (df["env_id"] == env)]
+        return {int(s) for s in sel["seed"]}
+
+    common = [seeds(best, c) & seeds(evaluated, c) for c in cells]
+    return sorted(set.intersection(*common)) if common else []
+
+
 def _welch_row(values: np.ndarray, paper: tuple[float, float, int]) -> dict[str, Any]:
     """Our runs' mean against a published mean +- std over n runs: Welch's t-test from the
     summary statistics (the paper gives no runs), and a 95 % interval of our mean."""
