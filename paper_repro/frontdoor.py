@@ -438,7 +438,14 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         f"**Status: {done} of {STUDY_RUNS} runs trained and evaluated** ({summary.get('caption', '')})."
         f"{analysed} The study runs seed by seed, so a partial grid compares like with like; "
         "every verdict below is the pre-registered analysis of those runs, and with fewer than "
-        "3 seeds per cell it is undecided by construction.",
+        "3 seeds per cell it is undecided by construction."
+        + (
+            " **These are interim looks, not the study's result**: the pre-registered analysis "
+            "is the one of all 10 seeds, a test repeated as seeds arrive is not corrected for "
+            "the repetition, and a verdict now may not survive to the end."
+            if done < STUDY_RUNS
+            else ""
+        ),
         "",
         "| cell | what it is | paper | lite (1M x 5) | best-policy, 3M | final, 3M |",
         "|---|---|---|---|---|---|",

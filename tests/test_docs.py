@@ -257,6 +257,6 @@ def test_the_paper_budget_status_says_which_seeds_the_analysis_uses(
     status = study_block(tmp_path).splitlines()[0]
     assert status.startswith(f"**Status: {finished} of 60 runs trained and evaluated**")
     if says is None:
-        assert "The analysis uses" not in status
+        assert "The analysis uses" not in status and "interim" not in status
     else:
-        assert says in status
+        assert says in status and "**These are interim looks, not the study's result**" in status
