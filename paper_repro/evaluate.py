@@ -384,15 +384,11 @@ def read_eval_table(path: str | Path, kind: str = "eval") -> pd.DataFrame:
         df = read_table(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
         raise CorruptFile(path, f"not a readable CSV ({type(err).__name__})", _REDO) from None
-    if list(df.columns) != columns and set(df.columns) < set(columns):
-        # A table of an earlier version of this package: valid, but without a newer column.
-        lacking = ", ".join(c for c in columns if c not in df.columns)
-        raise CorruptFile(
-            path,
-            f"written by an earlier version of this package (no {lacking} column)",
-            _REDO,
-        )
     if list(df.columns) != columns:
+        if set(df.columns) < set(columns):  # an earlier version's table, before a new column
+            lacking = ", ".join(c for c in columns if c not in df.columns)
+            problem = f"written by an earlier version of this package (no {lacking} column)"
+            raise CorruptFile(path, problem, _REDO)
         raise CorruptFile(
             path,
             f"other columns than a {kind} table's ({', '.join(map(str, df.columns))[:120]})",

@@ -419,33 +419,31 @@ def study_block(figures_dir: str | os.PathLike) -> str:
     summary = json.loads(_read(folder, STUDY_SUMMARY).read_text())
     done = sum(summary.get("finished_runs", {}).values())
     rows = summary.get("table1_hopper", [])
-    seeds = summary.get("analysed_seeds")
-    waiting = summary.get("waiting_runs", 0)
-    analysed = (
-        f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished in "
-        "all six cells "
-        f"({_seed_range(seeds)})"
-        + (
-            f"; {waiting} finished run{'s' if waiting != 1 else ''} of the next seed "
-            f"wait{'s' if waiting == 1 else ''} for its other cells."
-            if waiting
-            else "."
-        )
-        if seeds is not None and done < STUDY_RUNS
-        else ""
+    status = (
+        f"**Status: {done} of {STUDY_RUNS} runs trained and evaluated** "
+        f"({summary.get('caption', '')})."
     )
+    seeds, waiting = summary.get("analysed_seeds"), summary.get("waiting_runs", 0)
+    if seeds is not None and done < STUDY_RUNS:
+        status += (
+            f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished"
+            f" in all six cells ({_seed_range(seeds)})"
+        )
+        runs_wait = "run of the next seed waits" if waiting == 1 else "runs of the next seed wait"
+        status += f"; {waiting} finished {runs_wait} for its other cells." if waiting else "."
+    status += (
+        " The study runs seed by seed, so a partial grid compares like with like; every verdict"
+        " below is the pre-registered analysis of those runs, and with fewer than 3 seeds per"
+        " cell it is undecided by construction."
+    )
+    if done < STUDY_RUNS:
+        status += (
+            " **These are interim looks, not the study's result**: the pre-registered analysis"
+            " is the one of all 10 seeds, a test repeated as seeds arrive is not corrected for"
+            " the repetition, and a verdict now may not survive to the end."
+        )
     lines = [
-        f"**Status: {done} of {STUDY_RUNS} runs trained and evaluated** ({summary.get('caption', '')})."
-        f"{analysed} The study runs seed by seed, so a partial grid compares like with like; "
-        "every verdict below is the pre-registered analysis of those runs, and with fewer than "
-        "3 seeds per cell it is undecided by construction."
-        + (
-            " **These are interim looks, not the study's result**: the pre-registered analysis "
-            "is the one of all 10 seeds, a test repeated as seeds arrive is not corrected for "
-            "the repetition, and a verdict now may not survive to the end."
-            if done < STUDY_RUNS
-            else ""
-        ),
+        status,
         "",
         "| cell | what it is | paper | lite (1M x 5) | best-policy, 3M | final, 3M |",
         "|---|---|---|---|---|---|",

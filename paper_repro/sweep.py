@@ -724,17 +724,17 @@ def make_portable(results: str | Path) -> list[Path]:
         write_table_atomic(table, df)
         if table.read_bytes() != before:
             changed.append(table)
-    # Clock times: when an evaluation or a training finished, when a training started (the
-    # durations stay, in progress.csv and the manifest; the times are in the sweep log).
-    clock_times = {"eval/done.json": "finished", "done.json": "finished", "meta.json": "started"}
-    for name, key in clock_times.items():
+    # Clock times: when a training or its evaluation finished (runs/**/done.json matches both
+    # done.json files), when a training started. The durations stay, in progress.csv and the
+    # manifest; the times are in the sweep log.
+    for name, key in (("done.json", "finished"), ("meta.json", "started")):
         for marker in sorted(results.glob(f"runs/**/{name}")):
             d = read_json(marker)
             if key in d:
                 d.pop(key)
                 write_json_atomic(marker, d)
                 changed.append(marker)
-    return sorted(set(changed))
+    return changed
 
 
 def sweep_plan(
