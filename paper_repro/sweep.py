@@ -135,6 +135,7 @@ def _train_stage(task: dict[str, Any]) -> dict[str, Any]:
             "already_complete": res.already_complete,
             "finished_from_checkpoint": res.finished_from_checkpoint,
             "failed": None if res.failed is None else f"TrainingDiverged: {res.failed}",
+            "train_seconds": _training_clock(d),
         }
     return {"members": out}
 
@@ -403,6 +404,24 @@ def _eval_files(profile: Profile, job: Job) -> list[dict[str, Any]]:
             }
             files.append({"kind": "risk", "file": f"risk.{pol}.csv", "spec": spec})
     return files
+
+
+def _training_clock(run_dir: Path) -> float | None:
+    """A run's training wall time in seconds over all its sittings: the last ``time`` of its
+    ``progress.csv``, whose clock a resume carries over from the checkpoint. The runs of a seed
+    group share one clock, so each gets its share (``meta.json``'s ``seeds_in_process``).
+    None without a readable progress file."""
+    from paper_repro.train import read_progress
+
+    try:
+        rows = read_progress(run_dir / "progress.csv")
+        trainer = read_json(run_dir / "meta.json").get("trainer", {})
+    except (OSError, ValueError):
+        return None
+    last = rows[-1].get("time") if rows else None
+    if last is None:
+        return None
+    return round(float(last) / max(1, int(trainer.get("seeds_in_process", 1))), 2)
 
 
 def _state_on_disk(run_dir: Path, fingerprint: str, needs_eval: bool) -> str:
@@ -891,6 +910,8 @@ def _run_sweep(
         for k in _KEPT_TIMINGS.get(state, ()):
             if k in before:
                 entries[j.key][k] = before[k]
+        if state in _KEPT_TIMINGS and (clock := _training_clock(run_dir)) is not None:
+            entries[j.key]["train_seconds"] = clock  # not a sitting's time, all of them
     states = {k: e["state"] for k, e in entries.items()}
     ran: dict[str, list[str]] = {k: [] for k in entries}  # stages this sweep ran, per job
     # Only stable facts go into the (tracked) manifest; the rest goes to the untracked log.
@@ -921,6 +942,8 @@ def _run_sweep(
         # eval_seconds stays what all of its tables cost.
         before = e.get("eval_seconds", 0.0) if stage == "eval" and out.get("reused") else 0.0
         e[f"{stage}_seconds"] = round(before + out["seconds"], 2)
+        if stage == "train" and out.get("train_seconds") is not None:
+            e["train_seconds"] = out["train_seconds"]
         e["error"] = None
         log_event(
             stage,

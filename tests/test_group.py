@@ -211,6 +211,13 @@ def test_a_sweep_trains_seed_groups_with_the_same_results(tmp_path):
         json.loads((tmp_path / "grouped" / r / "meta.json").read_text()) for r in runs["run_dir"]
     ]
     assert sorted(m["trainer"]["seeds_in_process"] for m in metas) == [1, 2, 2]
+    # A group's runs share one clock: the manifest gives each its share, so the times add up.
+    jobs = json.loads((tmp_path / "grouped" / "manifest.json").read_text())["jobs"]
+    for j in jobs:
+        run = tmp_path / "grouped" / j["run_dir"]
+        clock = read_progress(run / "progress.csv")[-1]["time"]
+        size = json.loads((run / "meta.json").read_text())["trainer"]["seeds_in_process"]
+        assert j["train_seconds"] == round(clock / size, 2)
     check_one_trainer(runs)
     mixed = runs.assign(trainer=["reference", "batched-critic", "reference"])
     with pytest.raises(ValueError, match="mix runs of two trainers"):

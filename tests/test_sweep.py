@@ -497,6 +497,16 @@ def test_interrupted_local_sweep_resumes_to_the_results_of_an_uninterrupted_ray_
     assert all(j["state"] == "evaluated" for j in m["jobs"])
     assert all(e["resumed"] for e in sweep_log(cut) if e["event"] == "train")
     assert all(r == ["train", "eval"] for r in second.ran.values()) and len(second.ran) == 2
+    # A resumed run's training time counts both sittings: the clock progress.csv carries over.
+    for j in m["jobs"]:
+        clock = read_progress(cut / j["run_dir"] / "progress.csv")[-1]["time"]
+        assert j["train_seconds"] == round(clock, 2)
+    # A manifest of an older version holds the last sitting's time; the next sweep corrects it.
+    stale = manifest(cut)
+    stale["jobs"][0]["train_seconds"] = 1e6
+    (cut / "manifest.json").write_text(json.dumps(stale))
+    assert sweep(path, results=cut, jobs=2, progress=False).ok
+    assert manifest(cut)["jobs"] == m["jobs"]
 
     for j in parse_profile(tiny_profile()).jobs():
         a, b = (
