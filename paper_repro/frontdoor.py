@@ -400,6 +400,8 @@ STUDY_END = "<!-- paper-hopper:end -->"
 STUDY_FIGURES = "paper-hopper"  # figures/paper-hopper/
 STUDY_SUMMARY = "paper_hopper_summary.json"
 STUDY_RUNS = 60
+# What the study does to a lite verdict (claims.compare_with_lite), the decided changes first.
+LITE_OUTCOMES = ("overturns", "no longer decided", "confirms", "decides", "leaves undecided")
 
 
 def _seed_range(seeds: list[int]) -> str:
@@ -455,20 +457,27 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         "",
         f"- {summary.get('primary_sentence', '')}",
     ]
+    named = summary.get("decided_rows", {})
     for f in summary.get("families", []):
         if f["family"] == "primary":
             continue
-        lines.append(
+        line = (
             f"- {f['family']}: {f['decided']} of {f['rows']} rows decided after the correction "
-            f"({f['decided_raw']} on their own p)."
+            f"({f['decided_raw']} on their own p)"
         )
-    vs = summary.get("vs_lite", {})
+        rows = named.get(f["family"], [])
+        lines.append(line + (": " + "; ".join(rows) + "." if rows else "."))
+    vs, vs_rows = summary.get("vs_lite", {}), summary.get("vs_lite_rows", {})
     if vs:
         lines.append(
-            "- Lite's Hopper verdicts at this budget: "
-            + ", ".join(f"{n} {k}" for k, n in sorted(vs.items()))
-            + " (each named in `figures/paper-hopper/paper_hopper_vs_lite.md`)."
+            "- Lite's Hopper verdicts at this budget (the rows of the study that lite also asked;"
+            " the table: `figures/paper-hopper/paper_hopper_vs_lite.md`):"
         )
+        for outcome in LITE_OUTCOMES:
+            if outcome in vs:
+                rows = vs_rows.get(outcome, [])  # one per comparison
+                lines.append(f"  - {outcome} ({vs[outcome]})" + (":" if rows else "."))
+                lines += [f"    - {r}." for r in rows]
     return "\n".join(lines)
 
 

@@ -1525,3 +1525,86 @@ def test_a_partial_study_is_analysed_on_the_seeds_complete_in_every_cell():
     walker = none.assign(env_id="Walker2d-v5")
     assert C.complete_seeds(best, walker, cells) == []
     assert C.complete_seeds(best, pd.DataFrame(), cells) == []
+
+
+def test_the_study_names_what_it_does_to_each_lite_verdict_and_its_decided_rows():
+    def row(target, baseline, disturbance, metric, verdict, **kw):
+        return {"target": target, "baseline": baseline, "disturbance": disturbance,
+                "metric": metric, "verdict_corrected": verdict, **kw}  # fmt: skip
+
+    study = pd.DataFrame(
+        [
+            row("cppo-code", "ppo", "none", "final_ret", "holds", family="S1 return"),
+            row("cppo-code", "trpo", "none", "final_ret", "does not hold", family="S1 return"),
+            row("cppo-code", "ppo", "mass", "drop", "holds", family="S3"),
+            row("cppo-code", "ppo", "noise", "drop", "undecided", family="S3"),
+            row("cppo-code", "ppo", "fgsm", "drop", "undecided", family="S3"),
+            row("cppo-code-bug", "paper:cppo", "none", "best_ret_mean", "undecided", family="S6"),
+        ]
+    )
+    # Lite's verdicts on Hopper (and one Walker2d row of the same comparison, not counted).
+    lite = pd.DataFrame(
+        [
+            row("cppo-code", "ppo", "none", "final_ret", "holds", env="Hopper-v5"),
+            row("cppo-code", "trpo", "none", "final_ret", "holds", env="Hopper-v5"),
+            row("cppo-code", "ppo", "mass", "drop", "undecided", env="Hopper-v5"),
+            row("cppo-code", "ppo", "noise", "drop", "does not hold", env="Hopper-v5"),
+            row("cppo-code", "ppo", "fgsm", "drop", "suggestive: holds", env="Hopper-v5"),
+            row("cppo-code", "ppo", "fgsm", "drop", "holds", env="Walker2d-v5"),
+        ]
+    )
+    compared = C.compare_with_lite(study, lite)
+    assert list(compared["outcome"]) == [
+        "confirms",
+        "overturns",
+        "decides",
+        "no longer decided",
+        "leaves undecided",
+    ]  # fmt: skip (the paper's-number row has no lite counterpart)
+    named = C.lite_outcome_rows(compared)
+    assert named["overturns"] == [
+        "cppo-code vs trpo: final return (lite: holds, now: does not hold)"
+    ]
+    assert named["leaves undecided"] == [
+        "cppo-code vs ppo: drop under fgsm (lite: suggestive: holds, now: undecided)"
+    ]
+    # One string per comparison, its rows in order; two plain "undecided" verdicts go unsaid.
+    both = C.lite_outcome_rows(compared.assign(outcome="leaves undecided", verdict="undecided"))
+    assert both["leaves undecided"] == [
+        "cppo-code vs ppo: final return (lite: holds, now: undecided), drop under mass, drop "
+        "under noise (lite: does not hold, now: undecided), drop under fgsm (lite: suggestive: "
+        "holds, now: undecided)",
+        "cppo-code vs trpo: final return (lite: holds, now: undecided)",
+    ]
+    assert C.decided_rows(study) == {
+        "S1 return": [
+            "cppo-code vs ppo, final return: holds",
+            "cppo-code vs trpo, final return: does not hold",
+        ],
+        "S3": ["cppo-code vs ppo, drop under mass: holds"],
+        "S6": [],
+    }
+    assert C.row_label("ppo", "paper:ppo", "none", "best_ret_mean") == (
+        "ppo vs the paper's ppo, best-policy return"
+    )
+
+
+def test_lite_verdicts_hold_the_claims_and_the_discount_ablation_rows(tmp_path):
+    figures = Path(__file__).resolve().parents[1] / "figures"
+    lite = C.lite_verdicts(figures)
+    hopper = lite[lite["env"] == "Hopper-v5"]
+    # The ablation's cells (only its rows have them) and the claims' cells are both there.
+    assert {"ppo-gamma0.999", "cppo-code-gamma0.99"} <= set(hopper["target"])
+    assert {"cppo-code", "vpg"} <= set(hopper["target"])
+    assert hopper["verdict_corrected"].notna().all()
+    # So every S4 discount row of the study (planned on the ablation's pairs) has a lite row.
+    plan = pd.DataFrame(
+        C.paper_hopper_plan(),
+        columns=["family", "target", "baseline", "disturbance", "metric", "up"],
+    )
+    s4 = plan[plan["family"] == "S4 the discount"]
+    keys = set(map(tuple, hopper[["target", "baseline", "disturbance", "metric"]].to_numpy()))
+    assert set(map(tuple, s4[["target", "baseline", "disturbance", "metric"]].to_numpy())) <= keys
+    with pytest.raises(FileNotFoundError, match="ablation_discount_summary.json"):
+        (tmp_path / "claims.csv").write_text((figures / "claims.csv").read_text())
+        C.lite_verdicts(tmp_path)

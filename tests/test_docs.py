@@ -260,3 +260,38 @@ def test_the_paper_budget_status_says_which_seeds_the_analysis_uses(
         assert "The analysis uses" not in status and "interim" not in status
     else:
         assert says in status and "**These are interim looks, not the study's result**" in status
+
+
+def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(tmp_path):
+    from paper_repro.frontdoor import STUDY_FIGURES, STUDY_SUMMARY, study_block
+
+    (tmp_path / STUDY_FIGURES).mkdir()
+    summary = {
+        "finished_runs": {"ppo": 10},
+        "families": [
+            {"family": "primary", "rows": 1, "decided": 1, "decided_raw": 1},
+            {"family": "S1 return", "rows": 5, "decided": 1, "decided_raw": 2},
+            {"family": "S2 robustness", "rows": 12, "decided": 0, "decided_raw": 3},
+        ],
+        "decided_rows": {"S1 return": ["a vs b, final return: holds"], "S2 robustness": []},
+        "vs_lite": {"leaves undecided": 1, "overturns": 1},
+        "vs_lite_rows": {
+            "leaves undecided": ["c vs d, drop under mass (lite: undecided, now: undecided)"],
+            "overturns": ["a vs e, final return (lite: holds, now: does not hold)"],
+        },
+    }
+    (tmp_path / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
+    lines = study_block(tmp_path).splitlines()
+    assert (
+        "- S1 return: 1 of 5 rows decided after the correction (2 on their own p): "
+        "a vs b, final return: holds."
+    ) in lines
+    assert "- S2 robustness: 0 of 12 rows decided after the correction (3 on their own p)." in lines
+    assert not any("primary:" in line for line in lines)
+    outcomes = lines[lines.index(next(x for x in lines if x.startswith("- Lite's"))) + 1 :]
+    assert outcomes == [  # the decided changes first, one line per comparison
+        "  - overturns (1):",
+        "    - a vs e, final return (lite: holds, now: does not hold).",
+        "  - leaves undecided (1):",
+        "    - c vs d, drop under mass (lite: undecided, now: undecided).",
+    ]

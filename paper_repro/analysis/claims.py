@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -728,6 +729,25 @@ def mass_mode_agreement(claims: pd.DataFrame) -> pd.DataFrame:
     return wide[MASS_MODE_COLUMNS].reset_index(drop=True)
 
 
+def lite_verdicts(figures_dir: str | Path) -> pd.DataFrame:
+    """Every verdict row the lite grid's notebooks reported, for :func:`compare_with_lite`: the
+    claims (``claims.csv``) and the discount ablation's rows (the ``verdicts`` of
+    ``ablation_discount_summary.json``; its ``.csv`` is the figure's data, not the rows).
+    FileNotFoundError naming the file (and how to make it) when one is missing."""
+    import json
+
+    folder = Path(figures_dir)
+    paths = [folder / "claims.csv", folder / "ablation_discount_summary.json"]
+    for path in paths:
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path}: lite's verdicts are missing; make them with "
+                "`paper-repro figures --profile lite` (or pass the folder that has them)"
+            )
+    ablation = pd.DataFrame(json.loads(paths[1].read_text())["verdicts"])
+    return pd.concat([pd.read_csv(paths[0]), ablation], ignore_index=True)
+
+
 LITE_COMPARISON_COLUMNS = [
     "family", "target", "baseline", "disturbance", "metric", "lite_verdict", "verdict", "outcome",
 ]  # fmt: skip
@@ -738,7 +758,7 @@ def compare_with_lite(
 ) -> pd.DataFrame:
     """Each row of the paper-hopper study (:func:`paper_hopper_claims`) beside the verdict the
     lite grid reported for the same comparison on ``env`` (``lite``: rows of the lite claims and
-    ablation tables, as in ``figures/claims.csv`` and ``figures/ablation_discount.csv``), both
+    ablation tables, as :func:`lite_verdicts` reads them), both
     after their corrections, and what the study does to it: ``confirms`` (the same decided
     verdict), ``overturns`` (the opposite decided verdict), ``no longer decided`` (lite decided,
     the study not), ``decides`` (lite undecided, the study decided), ``leaves undecided``.
@@ -776,6 +796,53 @@ def compare_with_lite(
             }  # fmt: skip
         )
     return pd.DataFrame(rows, columns=LITE_COMPARISON_COLUMNS)
+
+
+def _comparison_label(target: str, baseline: str) -> str:
+    if baseline.startswith("paper:"):
+        baseline = f"the paper's {baseline.split(':', 1)[1]}"
+    return f"{target} vs {baseline}"
+
+
+def _measure_label(disturbance: str, metric: str) -> str:
+    where = f" under {disturbance}" if disturbance and disturbance != "none" else ""
+    return METRIC_NAMES.get(metric, metric) + where
+
+
+def row_label(target: str, baseline: str, disturbance: str, metric: str) -> str:
+    """One claim row in words: ``"cppo-code vs ppo, drop under mass"``; a baseline
+    ``paper:<algo>`` reads "the paper's <algo>"."""
+    return f"{_comparison_label(target, baseline)}, {_measure_label(disturbance, metric)}"
+
+
+def decided_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
+    """``{family: ["<row label>: <verdict>", ...]}`` of the rows decided after the family's
+    correction (``verdict_corrected``), in plan order; a family with none maps to []."""
+    out: dict[str, list[str]] = {}
+    for r in claims.itertuples():
+        rows = out.setdefault(r.family, [])
+        if r.verdict_corrected in ("holds", "does not hold"):
+            label = row_label(r.target, r.baseline, r.disturbance, r.metric)
+            rows.append(f"{label}: {r.verdict_corrected}")
+    return out
+
+
+def lite_outcome_rows(compared: pd.DataFrame) -> dict[str, list[str]]:
+    """:func:`compare_with_lite`'s rows in words, for naming each outcome's rows in the Results:
+    ``{outcome: ["<target> vs <baseline>: <measure> (lite: <verdict>, now: <verdict>), ...",
+    ...]}``, one string per comparison in row order. The verdicts are left out where both are
+    plain "undecided"."""
+    groups: dict[str, dict[str, list[str]]] = {}
+    for r in compared.itertuples():
+        item = _measure_label(r.disturbance, r.metric)
+        if not r.lite_verdict == r.verdict == "undecided":
+            item += f" (lite: {r.lite_verdict}, now: {r.verdict})"
+        by_pair = groups.setdefault(r.outcome, {})
+        by_pair.setdefault(_comparison_label(r.target, r.baseline), []).append(item)
+    return {
+        outcome: [f"{pair}: " + ", ".join(items) for pair, items in by_pair.items()]
+        for outcome, by_pair in groups.items()
+    }
 
 
 def verdict_counts(claims: pd.DataFrame) -> dict[str, int]:
