@@ -1528,29 +1528,34 @@ def test_a_partial_study_is_analysed_on_the_seeds_complete_in_every_cell():
 
 
 def test_the_study_names_what_it_does_to_each_lite_verdict_and_its_decided_rows():
-    def row(target, baseline, disturbance, metric, verdict, **kw):
-        return {"target": target, "baseline": baseline, "disturbance": disturbance,
-                "metric": metric, "verdict_corrected": verdict, **kw}  # fmt: skip
-
+    key = ["target", "baseline", "disturbance", "metric"]
+    cases = [  # family, the row's key, the study's verdict, lite's verdict on Hopper
+        ("S1 return", "cppo-code", "ppo", "none", "final_ret", "holds", "holds"),
+        ("S1 return", "cppo-code", "trpo", "none", "final_ret", "does not hold", "holds"),
+        ("S3", "cppo-code", "ppo", "mass", "drop", "holds", "undecided"),
+        ("S3", "cppo-code", "ppo", "noise", "drop", "undecided", "does not hold"),
+        ("S3", "cppo-code", "ppo", "fgsm", "drop", "undecided", "suggestive: holds"),
+        ("S6", "cppo-code-bug", "paper:cppo", "none", "best_ret_mean", "undecided", None),
+    ]
     study = pd.DataFrame(
         [
-            row("cppo-code", "ppo", "none", "final_ret", "holds", family="S1 return"),
-            row("cppo-code", "trpo", "none", "final_ret", "does not hold", family="S1 return"),
-            row("cppo-code", "ppo", "mass", "drop", "holds", family="S3"),
-            row("cppo-code", "ppo", "noise", "drop", "undecided", family="S3"),
-            row("cppo-code", "ppo", "fgsm", "drop", "undecided", family="S3"),
-            row("cppo-code-bug", "paper:cppo", "none", "best_ret_mean", "undecided", family="S6"),
+            {**dict(zip(key, c[1:5], strict=True)), "family": c[0], "verdict_corrected": c[5]}
+            for c in cases
         ]
     )
-    # Lite's verdicts on Hopper (and one Walker2d row of the same comparison, not counted).
+    # Lite's rows, and one Walker2d row of the same comparison that does not count for Hopper.
     lite = pd.DataFrame(
         [
-            row("cppo-code", "ppo", "none", "final_ret", "holds", env="Hopper-v5"),
-            row("cppo-code", "trpo", "none", "final_ret", "holds", env="Hopper-v5"),
-            row("cppo-code", "ppo", "mass", "drop", "undecided", env="Hopper-v5"),
-            row("cppo-code", "ppo", "noise", "drop", "does not hold", env="Hopper-v5"),
-            row("cppo-code", "ppo", "fgsm", "drop", "suggestive: holds", env="Hopper-v5"),
-            row("cppo-code", "ppo", "fgsm", "drop", "holds", env="Walker2d-v5"),
+            {**dict(zip(key, c[1:5], strict=True)), "env": "Hopper-v5", "verdict_corrected": c[6]}
+            for c in cases
+            if c[6]
+        ]
+        + [
+            {
+                **dict(zip(key, cases[4][1:5], strict=True)),
+                "env": "Walker2d-v5",
+                "verdict_corrected": "holds",
+            }
         ]
     )
     compared = C.compare_with_lite(study, lite)
