@@ -194,3 +194,22 @@ def test_figures_dir_puts_the_executed_notebooks_beside_its_figures(tmp_path):
         + ["--notebooks-dir", str(other)]
     )
     assert code == 0 and (other / f"{FAST}.ipynb").is_file()
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_no_two_saves_of_a_notebook_write_one_csv(path):
+    """save_table(df, dir, name) and save_figure(fig, dir, name, data=df) both write
+    ``name.csv``: one name for both would leave only the last of the two tables."""
+    import re
+
+    nb = json.loads(Path(path).read_text())
+    code = "\n".join("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code")
+    calls = re.findall(r"\b(save_table|save_figure)\(([^\n]*)\)", code)
+    # Every call is read whole: its arguments on its own line.
+    assert len(calls) == len(re.findall(r"\b(save_table|save_figure)\(", code)), path.name
+    names = [
+        [a.strip() for a in args.split(",")][2]  # (what, figures_dir, name, ...)
+        for fn, args in calls
+        if fn == "save_table" or "data=" in args
+    ]
+    assert len(names) == len(set(names)), f"{path.name}: one CSV name saved twice: {names}"
