@@ -467,6 +467,7 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         )
         rows = named.get(f["family"], [])
         lines.append(line + (": " + "; ".join(rows) + "." if rows else "."))
+        lines += [f"  - {r}." for r in summary.get("family_numbers", {}).get(f["family"], [])]
     vs, vs_rows = summary.get("vs_lite", {}), summary.get("vs_lite_rows", {})
     if vs:
         lines.append(

@@ -1613,3 +1613,27 @@ def test_lite_verdicts_hold_the_claims_and_the_discount_ablation_rows(tmp_path):
     with pytest.raises(FileNotFoundError, match="ablation_discount_summary.json"):
         (tmp_path / "claims.csv").write_text((figures / "claims.csv").read_text())
         C.lite_verdicts(tmp_path)
+
+
+def test_family_numbers_spell_out_every_row_of_a_family_with_its_own_numbers():
+    rows = pd.DataFrame(
+        [
+            ("S5", "bug", "fixed", "none", "final_ret", 2827.4, 2969.6, 0.12, 0.0556, "undecided"),
+            ("S5", "bug", "fixed", "mass", "drop", 1538.9, 1684.9, 0.56, 0.84, "holds"),
+            ("S6", "bug", "paper:cppo", "none", "best_ret_mean", 3222.2, 3144.6, np.nan, 0.248,
+             "undecided"),
+            ("S1", "a", "b", "none", "final_ret", 1.0, 2.0, 0.5, 1.0, "undecided"),
+        ],
+        columns=["family", "target", "baseline", "disturbance", "metric", "iqm_target",
+                 "iqm_baseline", "poi", "p_value", "verdict_corrected"],
+    )  # fmt: skip
+    assert C.family_numbers(rows, "S5") == [
+        "bug vs fixed, final return: IQM 2827 against 2970, P(better) = 0.12, p = 0.056; undecided",
+        "bug vs fixed, drop under mass: IQM 1539 against 1685, P(better) = 0.56, p = 0.84; holds",
+    ]
+    assert C.family_numbers(rows, "S6") == [
+        "bug vs the paper's cppo, best-policy return: mean 3222 against 3145, Welch p = 0.25; "
+        "undecided"
+    ]
+    assert C.family_numbers(rows, "S2") == []
+    assert set(C.PAPER_HOPPER_SPELLED_OUT) <= {f for f, *_ in C.paper_hopper_plan()}

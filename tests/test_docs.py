@@ -274,6 +274,7 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
             {"family": "S2 robustness", "rows": 12, "decided": 0, "decided_raw": 3},
         ],
         "decided_rows": {"S1 return": ["a vs b, final return: holds"], "S2 robustness": []},
+        "family_numbers": {"S2 robustness": ["a vs b, drop: IQM 1 against 2; undecided"]},
         "vs_lite": {"leaves undecided": 1, "overturns": 1},
         "vs_lite_rows": {
             "leaves undecided": ["c vs d, drop under mass (lite: undecided, now: undecided)"],
@@ -286,7 +287,10 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
         "- S1 return: 1 of 5 rows decided after the correction (2 on their own p): "
         "a vs b, final return: holds."
     ) in lines
-    assert "- S2 robustness: 0 of 12 rows decided after the correction (3 on their own p)." in lines
+    s2 = lines.index(
+        "- S2 robustness: 0 of 12 rows decided after the correction (3 on their own p)."
+    )
+    assert lines[s2 + 1] == "  - a vs b, drop: IQM 1 against 2; undecided."  # its rows spelled out
     assert not any("primary:" in line for line in lines)
     outcomes = lines[lines.index(next(x for x in lines if x.startswith("- Lite's"))) + 1 :]
     assert outcomes == [  # the decided changes first, one line per comparison

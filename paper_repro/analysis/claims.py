@@ -695,6 +695,9 @@ def paper_hopper_claims(
     return out
 
 
+# The study's families whose every row the Results spell out in numbers, decided or not.
+PAPER_HOPPER_SPELLED_OUT = ("S5 what the bug does", "S6 the paper's numbers")
+
 PAPER_HOPPER_STATEMENTS = {
     "primary": "at a matched discount (0.999), cppo-code's CVaR term gives a higher final return than PPO",
     "S1 return": "cppo-code learns a better policy than PPO and TRPO on Hopper",
@@ -824,6 +827,27 @@ def decided_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
         if r.verdict_corrected in ("holds", "does not hold"):
             label = row_label(r.target, r.baseline, r.disturbance, r.metric)
             rows.append(f"{label}: {r.verdict_corrected}")
+    return out
+
+
+def family_numbers(claims: pd.DataFrame, family: str) -> list[str]:
+    """The rows of one family in numbers, each "<comparison>, <measure>: <target> against
+    <baseline> (P = .., p = ..; <verdict after the correction>)": the IQMs of the two groups
+    and P(target better), or for a row against a published number our mean, the paper's and
+    Welch's p."""
+    out = []
+    for r in claims[claims["family"] == family].itertuples():
+        label = row_label(r.target, r.baseline, r.disturbance, r.metric)
+        if str(r.baseline).startswith("paper:"):
+            stats = (
+                f"mean {r.iqm_target:.0f} against {r.iqm_baseline:.0f}, Welch p = {r.p_value:.2g}"
+            )
+        else:
+            stats = (
+                f"IQM {r.iqm_target:.0f} against {r.iqm_baseline:.0f}, P(better) = {r.poi:.2f}, "
+                f"p = {r.p_value:.2g}"
+            )
+        out.append(f"{label}: {stats}; {r.verdict_corrected}")
     return out
 
 
