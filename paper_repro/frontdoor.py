@@ -34,6 +34,12 @@ from paper_repro.io import read_table, write_text_atomic
 
 START = "<!-- findings:start -->"
 END = "<!-- findings:end -->"
+STUDY_FIGURES = "paper-hopper"  # figures/paper-hopper/
+STUDY_SUMMARY = "paper_hopper_summary.json"
+STUDY_RUNS = 60
+STUDY_EVIDENCE = "docs/results.md#at-the-papers-budget-hopper"
+# What the study does to a lite verdict (claims.compare_with_lite), the decided changes first.
+LITE_OUTCOMES = ("overturns", "no longer decided", "confirms", "decides", "leaves undecided")
 CLAIMS_TABLE = "claims.csv"
 CLAIMS_SUMMARY = "claims_summary.json"
 ABLATION_SUMMARY = "ablation_discount_summary.json"
@@ -363,7 +369,23 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
             f"task, both VFR estimates): {'; '.join(parts)}."
         )
     lines += _ablation_lines(figures, claims)
+    lines += _study_lines(figures)
     return "\n".join(lines)
+
+
+def _study_lines(figures: Path) -> list[str]:
+    """The pre-registered study's primary verdict for the README (none without its figures)."""
+    path = figures / STUDY_FIGURES / STUDY_SUMMARY
+    if not path.is_file():
+        return []
+    summary = json.loads(path.read_text())
+    done = sum(summary.get("finished_runs", {}).values())
+    return [
+        f"- **At the paper's budget** (Hopper, 10 seeds x 3M steps, pre-registered; "
+        f"[evidence]({STUDY_EVIDENCE})): does `cppo-code`'s CVaR term raise the final return "
+        f"at a matched discount (gamma 0.999)? {done} of {STUDY_RUNS} runs. "
+        f"{summary.get('primary_sentence', '')}"
+    ]
 
 
 def readme_findings(text: str) -> str | None:
@@ -397,11 +419,6 @@ def update_readme(readme: str | os.PathLike, figures_dir: str | os.PathLike) -> 
 # -- the paper-budget study's section of docs/results.md ------------------------------------------
 STUDY_START = "<!-- paper-hopper:start -->"
 STUDY_END = "<!-- paper-hopper:end -->"
-STUDY_FIGURES = "paper-hopper"  # figures/paper-hopper/
-STUDY_SUMMARY = "paper_hopper_summary.json"
-STUDY_RUNS = 60
-# What the study does to a lite verdict (claims.compare_with_lite), the decided changes first.
-LITE_OUTCOMES = ("overturns", "no longer decided", "confirms", "decides", "leaves undecided")
 
 
 def _seed_range(seeds: list[int]) -> str:

@@ -299,3 +299,30 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
         "  - leaves undecided (1):",
         "    - c vs d, drop under mass (lite: undecided, now: undecided).",
     ]
+
+
+def test_the_findings_end_with_the_studys_primary_verdict_when_its_figures_are_there(tmp_path):
+    import shutil
+
+    from paper_repro.frontdoor import (
+        ABLATION_SUMMARY,
+        CLAIMS_SUMMARY,
+        CLAIMS_TABLE,
+        STUDY_FIGURES,
+        STUDY_SUMMARY,
+    )
+
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    for name in (CLAIMS_TABLE, CLAIMS_SUMMARY, ABLATION_SUMMARY):
+        shutil.copy(REPO / "figures" / name, figures / name)
+    without = findings_block(figures)
+    assert "At the paper's budget" not in without  # lite's figures alone: no study line
+    (figures / STUDY_FIGURES).mkdir()
+    summary = {"finished_runs": {"ppo": 7, "trpo": 5}, "primary_sentence": "**Primary**: x."}
+    (figures / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
+    last = findings_block(figures).splitlines()[-1]
+    assert last.startswith("- **At the paper's budget** (Hopper, 10 seeds x 3M steps")
+    assert last.endswith("(gamma 0.999)? 12 of 60 runs. **Primary**: x.")
+    assert "(docs/results.md#at-the-papers-budget-hopper)" in last
+    assert "## At the paper's budget: Hopper" in (REPO / "docs" / "results.md").read_text()
