@@ -529,6 +529,82 @@ def claims_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
     return fig
 
 
+# Verdict -> marker colour of :func:`interval_figure` (suggestive: the light shade).
+VERDICT_COLOUR = {
+    "holds": "#08519c",
+    "suggestive: holds": "#6baed6",
+    "does not hold": "#a50f15",
+    "suggestive: does not hold": "#fb6a4a",
+}
+UNDECIDED_COLOUR = "#737373"
+
+
+def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
+    """P(target better than baseline) with its 95% interval, one line per comparison, the
+    comparisons of each panel (a family of questions) in a block of their own, stacked; the
+    marker says the verdict after the family's correction. For one task's many questions,
+    where a heatmap would be a diagonal of mostly empty panels. ``cells``: the frame of
+    :func:`claims_figure` (``col`` is not used)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.transforms import blended_transform_factory
+
+    panels = list(dict.fromkeys(cells["panel"])) if not cells.empty else []
+    if not panels:
+        fig, ax = plt.subplots(figsize=(6, 1.6))
+        ax.axis("off")
+        ax.text(0.5, 0.5, "no comparisons in these results", ha="center", va="center")
+        ax.set_title(f"{title}\n{caption}", fontsize=9)
+        return fig
+    sizes = [int((cells["panel"] == p).sum()) for p in panels]
+    fig, axes = plt.subplots(
+        len(panels),
+        1,
+        figsize=(10, 1.6 + 0.5 * len(panels) + 0.24 * sum(sizes)),
+        sharex=True,
+        squeeze=False,
+        gridspec_kw={"height_ratios": [n + 0.6 for n in sizes]},
+        layout="constrained",
+    )
+    for ax, panel in zip(axes[:, 0], panels, strict=True):
+        sub = cells[cells["panel"] == panel].reset_index(drop=True)
+        at_right = blended_transform_factory(ax.transAxes, ax.transData)
+        for k, r in enumerate(sub.itertuples()):
+            colour = VERDICT_COLOUR.get(r.verdict, UNDECIDED_COLOUR)
+            if np.isfinite(r.poi):
+                ax.errorbar(
+                    r.poi,
+                    k,
+                    xerr=[[r.poi - r.poi_lo], [r.poi_hi - r.poi]],
+                    fmt="o",
+                    color=colour,
+                    ms=4,
+                    capsize=2,
+                    lw=1.2,
+                )
+                mark = f"{r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}"
+            else:
+                mark = "no P (see the table)"
+            ax.text(1.01, k, mark, transform=at_right, va="center", fontsize=7.5, color=colour)
+        ax.axvline(0.5, color="k", lw=0.8, ls="--")
+        ax.set_xlim(-0.02, 1.02)  # a marker at P = 0 or 1 shows whole
+        ax.set_ylim(len(sub) - 0.5, -0.5)  # the first comparison on top
+        ax.set_yticks(range(len(sub)), sub["row"], fontsize=7.5)
+        ax.tick_params(axis="y", length=0)
+        ax.set_title(panel, fontsize=9, loc="left")
+    axes[-1, 0].set_xlabel("P(target better than baseline), with its 95% bootstrap interval")
+    legend = [
+        Line2D([], [], marker="o", ls="", color=c, label=f"{VERDICT_MARK[v]} {v}")
+        for v, c in VERDICT_COLOUR.items()
+    ] + [Line2D([], [], marker="o", ls="", color=UNDECIDED_COLOUR, label="? undecided")]
+    fig.legend(handles=legend, loc="outside lower center", ncol=5, fontsize=8, frameon=False)
+    fig.suptitle(
+        f"{title}\n{caption}. A verdict needs the interval and the rank test to agree, then the"
+        " family's correction; (✓)/(✗): decided on its own p only",
+        fontsize=9,
+    )
+    return fig
+
+
 def spearman_figure(
     rho: pd.DataFrame,
     statistics: Sequence[str],

@@ -1637,3 +1637,68 @@ def test_family_numbers_spell_out_every_row_of_a_family_with_its_own_numbers():
     ]
     assert C.family_numbers(rows, "S2") == []
     assert set(C.PAPER_HOPPER_SPELLED_OUT) <= {f for f, *_ in C.paper_hopper_plan()}
+
+
+def test_interval_figure_stacks_each_familys_rows_with_their_intervals_and_no_text_overlaps():
+    import matplotlib.pyplot as plt
+
+    from paper_repro.plotting import (
+        UNDECIDED_COLOUR,
+        VERDICT_COLOUR,
+        interval_figure,
+        overlapping_texts,
+        text_boxes,
+    )
+
+    rng = np.random.default_rng(0)
+    verdicts = ["holds", "does not hold", "suggestive: holds", "undecided"]
+    rows = []
+    for f, n in (("a family with a long name, matched discount", 7), ("S2", 1), ("S3", 12)):
+        for k in range(n):
+            p = float(rng.uniform())
+            rows.append({"panel": f, "row": f"target-{k} vs a baseline: disturbed return (mass)",
+                         "col": "Hopper-v5", "poi": p, "poi_lo": p / 2, "poi_hi": (1 + p) / 2,
+                         "verdict": verdicts[k % 4], "emphasis": False})  # fmt: skip
+    rows[3]["poi"] = float("nan")  # a row against a published number has no P
+    cells = pd.DataFrame(rows)
+    fig = interval_figure(cells, "a title", "a caption")
+    panels = [ax for ax in fig.axes if ax.get_title(loc="left")]
+    assert [ax.get_title(loc="left") for ax in panels] == list(dict.fromkeys(cells["panel"]))
+    for ax, (_, sub) in zip(panels, cells.groupby("panel", sort=False), strict=True):
+        assert [t.get_text() for t in ax.get_yticklabels()] == list(sub["row"])
+        points = [line for line in ax.get_lines() if line.get_marker() == "o"]
+        finite = sub[np.isfinite(sub["poi"])]
+        assert len(points) == len(finite)  # one marker per comparison with a P
+        for line, r in zip(points, finite.itertuples(), strict=True):
+            assert line.get_xdata()[0] == pytest.approx(r.poi)
+            assert line.get_color() == VERDICT_COLOUR.get(r.verdict, UNDECIDED_COLOUR)
+        assert ax.get_xlim()[0] < 0 and ax.get_xlim()[1] > 1  # P = 0 or 1 not cut off
+    assert not overlapping_texts(text_boxes(fig))
+    plt.close(fig)
+
+
+def test_the_paper_hopper_notebook_on_the_shipped_results_writes_legible_figures(
+    tmp_path, monkeypatch
+):
+    """The study's notebook on the committed runs: its claims table (not the figure's data)
+    under its own name, the summary the Results section is made from, no overprinted text."""
+    from paper_repro.frontdoor import STUDY_FIGURES, study_block
+    from paper_repro.notebooks import run_notebook
+    from paper_repro.plotting import LAYOUT_ENV
+
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.setenv(LAYOUT_ENV, str(tmp_path / "layout"))
+    figures = tmp_path / STUDY_FIGURES
+    run_notebook(
+        NOTEBOOK_DIR / "paper_hopper.ipynb",
+        {"figures_dir": str(figures), "quick": True, "results_dir": str(repo / "results" / "paper-hopper"),
+         "lite_figures_dir": str(repo / "figures"),
+         "lite_results_dirs": [str(repo / "results" / d) for d in ("lite", "ablation-discount")]},
+        out_dir=tmp_path / "build",
+    )  # fmt: skip
+    assert_no_overprinted_text(tmp_path / "layout", ["paper_hopper"])
+    claims = pd.read_csv(figures / "paper_hopper_claims.csv")
+    assert {"family", "p_holm", "verdict_corrected"} <= set(claims.columns)
+    assert set(claims["family"]) == {f for f, *_ in C.paper_hopper_plan()}
+    block = study_block(tmp_path)
+    assert "- S5 what the bug does:" in block and "  - cppo-code-bug vs cppo-code" in block
