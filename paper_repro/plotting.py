@@ -48,6 +48,7 @@ ALGO_LABELS = {
     "cppo-tuned": "CPPO, tuned",
     "cppo-code": "CPPO (authors' code)",
     "cppo-code-gamma0.99": "CPPO (authors' code), γ 0.99",
+    "cppo-code-bug": "CPPO (authors' code, whole-buffer bug)",
 }
 # Labels without a fixed colour (other variants) get one of these, by a stable hash of the name.
 _FALLBACK_COLORS = ("#17becf", "#bcbd22", "#e377c2", "#8c564b", "#393b79", "#637939", "#843c39")

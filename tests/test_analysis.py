@@ -1697,8 +1697,38 @@ def test_the_paper_hopper_notebook_on_the_shipped_results_writes_legible_figures
         out_dir=tmp_path / "build",
     )  # fmt: skip
     assert_no_overprinted_text(tmp_path / "layout", ["paper_hopper"])
+    # The discount ablation's figure on this study's one task (its synthetic test has two).
+    run_notebook(
+        NOTEBOOK_DIR / "ablation_discount.ipynb",
+        {"figures_dir": str(figures), "quick": True, "ablation_profile": "paper-hopper",
+         "ablation_results_dir": str(repo / "results" / "paper-hopper")},
+        out_dir=tmp_path / "build",
+    )  # fmt: skip
+    assert_no_overprinted_text(tmp_path / "layout", ["ablation_discount"])
     claims = pd.read_csv(figures / "paper_hopper_claims.csv")
     assert {"family", "p_holm", "verdict_corrected"} <= set(claims.columns)
     assert set(claims["family"]) == {f for f, *_ in C.paper_hopper_plan()}
     block = study_block(tmp_path)
     assert "- S5 what the bug does:" in block and "  - cppo-code-bug vs cppo-code" in block
+
+
+def test_keep_complete_seeds_keeps_like_with_like_task_by_task():
+    cells = ["a", "b"]
+    # Hopper: seeds 0-1 in both cells, seed 2 only in "a"; Swimmer: seed 0 in both, seed 1 of
+    # "b" trained but not evaluated.
+    best = pd.DataFrame(
+        [("a", "Hopper-v5", s) for s in range(3)] + [("b", "Hopper-v5", s) for s in range(2)]
+        + [(c, "Swimmer-v5", s) for c in cells for s in range(2)],
+        columns=["algo", "env_id", "seed"],
+    )  # fmt: skip
+    none = best[~((best["algo"] == "b") & (best["env_id"] == "Swimmer-v5") & (best["seed"] == 1))]
+    rows = best.assign(x=range(len(best)))
+    kept = C.keep_complete_seeds(rows, best, none, cells)
+    assert sorted(set(zip(kept["env_id"], kept["seed"], strict=True))) == [
+        ("Hopper-v5", 0), ("Hopper-v5", 1), ("Swimmer-v5", 0),
+    ]  # fmt: skip
+    assert len(kept) == 6  # both cells of each kept (task, seed); other columns untouched
+    assert C.keep_complete_seeds(rows, best, best.iloc[0:0], cells).empty
+    assert C.keep_complete_seeds(rows, best, best, cells).equals(
+        rows[~((rows["env_id"] == "Hopper-v5") & (rows["seed"] == 2))]
+    )

@@ -609,6 +609,23 @@ def complete_seeds(
     return sorted(set.intersection(*common)) if common else []
 
 
+def keep_complete_seeds(
+    df: pd.DataFrame, best: pd.DataFrame, evaluated: pd.DataFrame, cells: list[str]
+) -> pd.DataFrame:
+    """The rows of ``df`` (with ``env_id`` and ``seed``) whose seed is complete on their task
+    in every one of ``cells`` (:func:`complete_seeds`, task by task): like with like while a
+    grid is partial; a complete grid keeps every row."""
+    if df.empty:
+        return df
+    keep = {
+        (env, seed)
+        for env in set(df["env_id"])
+        for seed in complete_seeds(best, evaluated, cells, env)
+    }
+    pairs = zip(df["env_id"], df["seed"].astype(int), strict=True)
+    return df[[p in keep for p in pairs]]
+
+
 def _welch_row(values: np.ndarray, paper: tuple[float, float, int]) -> dict[str, Any]:
     """Our runs' mean against a published mean +- std over n runs: Welch's t-test from the
     summary statistics (the paper gives no runs), and a 95 % interval of our mean."""
