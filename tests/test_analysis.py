@@ -628,6 +628,16 @@ def test_multiplier_diagnostics_flag_an_eta_outside_the_returns():
     assert d.loc[0, "lam_first"] == 0.5 and d.loc[0, "lam_max"] == 0.5 * 27
     assert d.loc[0, "epochs"] == 5 and d.loc[0, "lam_final"] == 0.5  # the epoch-4 row's lambda
     assert T.multiplier_diagnostics(pd.DataFrame({"algo": ["ppo"]})).empty
+    # Asked for as a nu algorithm, cppo-code gets its lambda and no eta statistics.
+    nu = T.multiplier_diagnostics(pd.DataFrame(rows), nu_algos=["cppo-code"])
+    code = nu[nu["algo"] == "cppo-code"].iloc[0]
+    assert code["lam_first"] == 0.5 and code["epochs"] == 1
+    assert np.isnan(code["eta_outside"]) and np.isnan(code["penalty_off"])
+    assert np.isnan(code["eta_abs_max"])  # -1e6 is its nu, not an eta
+    pd.testing.assert_frame_equal(  # the other runs as before
+        nu[nu["algo"] == "cppo"].reset_index(drop=True),
+        T.multiplier_diagnostics(pd.DataFrame(rows)).reset_index(drop=True),
+    )
 
 
 def test_departure_from_reference_finds_where_the_penalty_first_acts():
@@ -710,6 +720,10 @@ def test_multiplier_curves_share_of_runs_with_eta_outside_and_lambda_spread():
     with pytest.raises(ValueError, match="window"):
         T.multiplier_curves(prog, window=0)
     assert T.multiplier_curves(prog, algos=["pg-cmdp"]).empty
+    # A nu algorithm's curves: its lambda spread, no eta escapes (its eta is not a quantile).
+    code = T.multiplier_curves(prog.assign(algo="cppo-code"), algos=[], nu_algos=["cppo-code"])
+    np.testing.assert_allclose(code["lam_median"], [2.0, 4.0, 8.0, 16.0])
+    assert code["eta_outside"].isna().all()
 
 
 def test_multiplier_summary_spreads_over_runs():

@@ -545,7 +545,7 @@ def penalty_acts(progress: pd.DataFrame) -> pd.Series:
 
 
 def multiplier_diagnostics(
-    progress: pd.DataFrame, algos: Sequence[str] = LAGRANGIAN_ALGOS
+    progress: pd.DataFrame, algos: Sequence[str] = LAGRANGIAN_ALGOS, nu_algos: Sequence[str] = ()
 ) -> pd.DataFrame:
     """Whether eta and lambda of the CVaR Lagrangian behaved, one row per run.
 
@@ -556,7 +556,8 @@ def multiplier_diagnostics(
     does); ``penalty_off`` -- the fraction of epochs whose eta is at or below every complete
     return, where the penalty (eta - D_i)^+ is zero for every trajectory and the policy step is
     the base algorithm's (the logged eta is the one that epoch's policy step used);
-    ``eta_abs_max``. cppo-code's ``eta`` is its nu, not a quantile, so it is not listed.
+    ``eta_abs_max``. The runs of ``nu_algos`` (cppo-code and its variants: their ``eta`` is
+    the authors' nu, not a quantile) get their lambda columns only, the eta ones NaN.
     """
     cols = ["algo", "env_id", "seed", "epochs", "lam_first", "lam_final", "lam_max"]
     cols += ["eta_outside", "penalty_off", "eta_abs_max"]
@@ -564,10 +565,10 @@ def multiplier_diagnostics(
     if progress.empty or not need <= set(progress.columns):
         return pd.DataFrame(columns=cols)
     rows = []
-    sub = progress[progress["algo"].isin(algos)]
+    sub = progress[progress["algo"].isin([*algos, *nu_algos])]
     for (algo, env_id, seed), g in sub.groupby(["algo", "env_id", "seed"], sort=False):
         g = g.sort_values("epoch")
-        has = g["ret_min"].notna() & g["eta"].notna()
+        has = g["ret_min"].notna() & g["eta"].notna() & (algo not in nu_algos)
         eta, lo, hi = g.loc[has, "eta"], g.loc[has, "ret_min"], g.loc[has, "ret_max"]
         rows.append(
             {
@@ -580,7 +581,7 @@ def multiplier_diagnostics(
                 "lam_max": float(g["lam"].max()),
                 "eta_outside": float(((eta < lo) | (eta > hi)).mean()) if has.any() else math.nan,
                 "penalty_off": float((~penalty_acts(g)[has]).mean()) if has.any() else math.nan,
-                "eta_abs_max": float(g["eta"].abs().max()),
+                "eta_abs_max": math.nan if algo in nu_algos else float(g["eta"].abs().max()),
             }
         )
     return order_rows(pd.DataFrame(rows, columns=cols))
@@ -711,24 +712,29 @@ MULTIPLIER_CURVE_COLUMNS = [
 
 
 def multiplier_curves(
-    progress: pd.DataFrame, algos: Sequence[str] = LAGRANGIAN_ALGOS, window: int = 10
+    progress: pd.DataFrame,
+    algos: Sequence[str] = LAGRANGIAN_ALGOS,
+    window: int = 10,
+    nu_algos: Sequence[str] = (),
 ) -> pd.DataFrame:
     """lambda and eta's escapes against steps, per (algorithm, task) (:data:`MULTIPLIER_CURVE_COLUMNS`).
 
     ``lam_median``/``lam_min``/``lam_max``: over the runs at each ``total_steps``;
     ``eta_outside``: the mean over runs of each run's share of its last ``window`` epochs whose eta
     lay outside [ret_min, ret_max] of the epoch's returns (epochs without a complete episode do
-    not count); ``n``: runs at that step.
+    not count; NaN for the runs of ``nu_algos``, whose eta is not a quantile); ``n``: runs at
+    that step.
     """
     if window < 1:
         raise ValueError(f"window must be a positive number of epochs; got {window}")
     need = {"algo", "env_id", "seed", "epoch", "total_steps", "eta", "lam", "ret_min", "ret_max"}
     if progress.empty or not need <= set(progress.columns):
         return pd.DataFrame(columns=MULTIPLIER_CURVE_COLUMNS)
-    sub = progress[progress["algo"].isin(algos)].sort_values(["algo", "env_id", "seed", "epoch"])
+    sub = progress[progress["algo"].isin([*algos, *nu_algos])]
+    sub = sub.sort_values(["algo", "env_id", "seed", "epoch"])
     if sub.empty:
         return pd.DataFrame(columns=MULTIPLIER_CURVE_COLUMNS)
-    has = sub["ret_min"].notna() & sub["eta"].notna()
+    has = sub["ret_min"].notna() & sub["eta"].notna() & ~sub["algo"].isin(nu_algos)
     outside = ((sub["eta"] < sub["ret_min"]) | (sub["eta"] > sub["ret_max"])).astype(float)
     sub = sub.assign(outside=outside.where(has))
     sub["outside"] = sub.groupby(["algo", "env_id", "seed"], sort=False)["outside"].transform(
