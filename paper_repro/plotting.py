@@ -190,6 +190,18 @@ def legend_below(fig: plt.Figure, axes: Any, fontsize: float = 8) -> Any:
     return legend
 
 
+def panel_figure(nrows: int, ncols: int, legend_entries: int = 0) -> tuple[plt.Figure, Any]:
+    """A grid of task panels (``axes`` a ``(nrows, ncols)`` array) for a legend under it
+    (:func:`legend_below`): 3.6 in per panel column (at least 5.5 in), 3.2 in per row, and
+    0.3 in more per legend row beyond the first, counting about 2.6 in per legend entry, so
+    that a narrow figure's many-row legend does not squash its panels."""
+    width = max(3.6 * ncols, 5.5)
+    per_row = max(1, int(width // 2.6))
+    legend_rows = -(-legend_entries // per_row)
+    height = 3.2 * nrows + 0.3 * max(0, legend_rows - 1)
+    return plt.subplots(nrows, ncols, figsize=(width, height), squeeze=False)
+
+
 def plot_band(
     ax: Any,
     curves: pd.DataFrame,

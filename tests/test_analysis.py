@@ -1746,3 +1746,32 @@ def test_keep_complete_seeds_keeps_like_with_like_task_by_task():
     assert C.keep_complete_seeds(rows, best, best, cells).equals(
         rows[~((rows["env_id"] == "Hopper-v5") & (rows["seed"] == 2))]
     )
+
+
+def test_panel_figure_leaves_a_one_task_panel_room_under_a_long_legend():
+    import matplotlib.pyplot as plt
+
+    from paper_repro.plotting import algo_label, legend_below, panel_figure
+
+    algos = ["trpo", "ppo", "ppo-gamma0.999", "cppo-code", "cppo-code-gamma0.99", "cppo-code-bug"]
+
+    def panel_height(nrows: int, ncols: int, entries: int) -> tuple[float, tuple[int, int]]:
+        fig, axes = panel_figure(nrows, ncols, legend_entries=entries)
+        for ax in axes.flat:
+            for a in algos[: entries - 1]:
+                ax.plot([0, 1], [0, 1], label=algo_label(a))
+            ax.axvline(0.5, ls="--", label="undisturbed")
+        fig.suptitle("a two-line title\nprofile paper-hopper, 7 seeds, 3,000,000 steps per run")
+        legend_below(fig, axes)
+        h = axes[0, 0].get_position().height * fig.get_figheight()
+        plt.close(fig)
+        return h, axes.shape
+
+    one_task, shape = panel_height(1, 1, len(algos) + 1)
+    assert shape == (1, 1)
+    assert one_task >= 1.6  # inches of plot, not a strip under a legend of four rows
+    few, _ = panel_height(1, 1, 2)
+    assert one_task >= 0.85 * few  # the legend's extra rows got their own room
+    fig, axes = panel_figure(2, 5, legend_entries=6)  # lite: one legend row, the old size
+    assert axes.shape == (2, 5) and tuple(fig.get_size_inches()) == (18.0, 6.4)
+    plt.close(fig)
