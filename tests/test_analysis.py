@@ -1775,3 +1775,15 @@ def test_panel_figure_leaves_a_one_task_panel_room_under_a_long_legend():
     fig, axes = panel_figure(2, 5, legend_entries=6)  # lite: one legend row, the old size
     assert axes.shape == (2, 5) and tuple(fig.get_size_inches()) == (18.0, 6.4)
     plt.close(fig)
+
+
+def test_lagrangian_runs_sorts_variants_by_their_base_algorithm():
+    runs = pd.DataFrame(
+        {
+            "algo": ["ppo", "cppo", "cppo-tuned", "cppo-code", "cppo-code-bug", "pg-cmdp-code",
+                     "ppo-gamma0.999"],
+            "base_algo": ["ppo", "cppo", "cppo", "cppo-code", "cppo-code", "pg-cmdp-code", "ppo"],
+        }
+    )  # fmt: skip
+    assert T.lagrangian_runs(runs) == (["cppo", "cppo-tuned"], ["cppo-code", "cppo-code-bug"])
+    assert T.lagrangian_runs(runs.iloc[0:0]) == ([], [])

@@ -55,6 +55,7 @@ from paper_repro.analysis.results import (
 )
 from paper_repro.analysis.tables import (
     LAGRANGIAN_ALGOS,
+    NU_ALGOS,
     best_in_column,
     best_return_table,
     caption,
@@ -63,6 +64,7 @@ from paper_repro.analysis.tables import (
     disturbance_curves,
     exact_spearman_p,
     identical_runs,
+    lagrangian_runs,
     markdown_table,
     multiplier_curves,
     multiplier_diagnostics,
@@ -97,6 +99,7 @@ __all__ = [
     "claim_family",
     "calibrate_verdict_rule",
     "LAGRANGIAN_ALGOS",
+    "NU_ALGOS",
     "ROBUSTNESS_DISTURBANCES",
     "VERDICT_SYMBOL",
     "available_disturbances",
@@ -119,6 +122,7 @@ __all__ = [
     "load_risk",
     "low_vfr_claims",
     "markdown_table",
+    "lagrangian_runs",
     "multiplier_curves",
     "multiplier_diagnostics",
     "multiplier_summary",

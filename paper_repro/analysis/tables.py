@@ -531,6 +531,24 @@ def within_rank(
 
 
 LAGRANGIAN_ALGOS = ("cppo", "cppo-tuned", "pg-cmdp")
+# The authors' CPPO code logs its nu as eta, not a quantile: its lambda is comparable, its eta
+# statistics are not. (pg-cmdp-code's eta is its nu too, and its lambda goes negative,
+# unclipped as in the authors' code, which a log-scale lambda panel cannot show: left out.)
+NU_ALGOS = ("cppo-code",)
+
+
+def lagrangian_runs(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
+    """The labels of :func:`.results.list_runs`' ``runs`` with a CVaR Lagrangian, variants
+    included by their ``base_algo``: (those whose eta is the quantile variable, of
+    :data:`LAGRANGIAN_ALGOS`; those whose eta is the authors' nu, of :data:`NU_ALGOS`), for the
+    ``algos`` and ``nu_algos`` of :func:`multiplier_diagnostics` and :func:`multiplier_curves`."""
+    if runs.empty:
+        return [], []
+    base = runs.groupby("algo", sort=False)["base_algo"].first()
+    return (
+        [a for a, b in base.items() if b in LAGRANGIAN_ALGOS],
+        [a for a, b in base.items() if b in NU_ALGOS],
+    )
 
 
 def penalty_acts(progress: pd.DataFrame) -> pd.Series:
