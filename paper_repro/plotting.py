@@ -478,6 +478,14 @@ def _record_layout(fig: plt.Figure, name: str) -> None:
     (Path(folder) / f"{name}.json").write_text(json.dumps(text_boxes(fig)))
 
 
+def _no_comparisons_figure(title: str, caption: str) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6, 1.6))
+    ax.axis("off")
+    ax.text(0.5, 0.5, "no comparisons in these results", ha="center", va="center")
+    ax.set_title(f"{title}\n{caption}", fontsize=9)
+    return fig
+
+
 def claims_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
     """One claims figure: a heatmap of P(target better than baseline) per panel (sharing rows),
     each cell with P, the verdict's mark and the 95% interval; framed where the paper
@@ -485,11 +493,7 @@ def claims_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
     from paper_repro.analysis.results import sorted_envs
 
     if cells.empty:
-        fig, ax = plt.subplots(figsize=(6, 1.6))
-        ax.axis("off")
-        ax.text(0.5, 0.5, "no comparisons in these results", ha="center", va="center")
-        ax.set_title(f"{title}\n{caption}", fontsize=9)
-        return fig
+        return _no_comparisons_figure(title, caption)
     panels = list(dict.fromkeys(cells["panel"]))
     rows = list(dict.fromkeys(cells["row"]))
     envs = sorted_envs(cells.loc[cells["col"] != "all", "col"])
@@ -561,13 +565,9 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
     from matplotlib.lines import Line2D
     from matplotlib.transforms import blended_transform_factory
 
-    panels = list(dict.fromkeys(cells["panel"])) if not cells.empty else []
-    if not panels:
-        fig, ax = plt.subplots(figsize=(6, 1.6))
-        ax.axis("off")
-        ax.text(0.5, 0.5, "no comparisons in these results", ha="center", va="center")
-        ax.set_title(f"{title}\n{caption}", fontsize=9)
-        return fig
+    if cells.empty:
+        return _no_comparisons_figure(title, caption)
+    panels = list(dict.fromkeys(cells["panel"]))
     sizes = [int((cells["panel"] == p).sum()) for p in panels]
     fig, axes = plt.subplots(
         len(panels),

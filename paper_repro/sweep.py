@@ -940,10 +940,10 @@ def _run_sweep(
     def _record_stage(e: dict[str, Any], key: str, stage: str, out: dict[str, Any]) -> None:
         # An eval stage that reused tables made earlier adds its time to theirs: the job's
         # eval_seconds stays what all of its tables cost.
+        # A training's time is its run's clock over all sittings, where the run has one.
         before = e.get("eval_seconds", 0.0) if stage == "eval" and out.get("reused") else 0.0
-        e[f"{stage}_seconds"] = round(before + out["seconds"], 2)
-        if stage == "train" and out.get("train_seconds") is not None:
-            e["train_seconds"] = out["train_seconds"]
+        clock = out.get("train_seconds") if stage == "train" else None
+        e[f"{stage}_seconds"] = clock if clock is not None else round(before + out["seconds"], 2)
         e["error"] = None
         log_event(
             stage,

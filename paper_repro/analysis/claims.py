@@ -768,6 +768,8 @@ def lite_verdicts(figures_dir: str | Path) -> pd.DataFrame:
     return pd.concat([pd.read_csv(paths[0]), ablation], ignore_index=True)
 
 
+DECIDED = ("holds", "does not hold")  # the verdicts that decide a row
+
 LITE_COMPARISON_COLUMNS = [
     "family", "target", "baseline", "disturbance", "metric", "lite_verdict", "verdict", "outcome",
 ]  # fmt: skip
@@ -789,7 +791,7 @@ def compare_with_lite(
     ref = ref.drop_duplicates(key).set_index(key)[col]
 
     def decided(v: str) -> str | None:
-        return v if v in ("holds", "does not hold") else None
+        return v if v in DECIDED else None
 
     rows = []
     for r in study.itertuples():
@@ -841,7 +843,7 @@ def decided_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     for r in claims.itertuples():
         rows = out.setdefault(r.family, [])
-        if r.verdict_corrected in ("holds", "does not hold"):
+        if r.verdict_corrected in DECIDED:
             label = row_label(r.target, r.baseline, r.disturbance, r.metric)
             rows.append(f"{label}: {r.verdict_corrected}")
     return out
