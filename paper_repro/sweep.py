@@ -411,17 +411,17 @@ def _training_clock(run_dir: Path) -> float | None:
     ``progress.csv``, whose clock a resume carries over from the checkpoint. The runs of a seed
     group share one clock, so each gets its share (``meta.json``'s ``seeds_in_process``).
     None without a readable progress file."""
-    from paper_repro.train import read_progress
+    from paper_repro.train import read_progress, seeds_sharing_clock
 
     try:
         rows = read_progress(run_dir / "progress.csv")
-        trainer = read_json(run_dir / "meta.json").get("trainer", {})
+        sharing = seeds_sharing_clock(run_dir)
     except (OSError, ValueError):
         return None
     last = rows[-1].get("time") if rows else None
     if last is None:
         return None
-    return round(float(last) / max(1, int(trainer.get("seeds_in_process", 1))), 2)
+    return round(float(last) / sharing, 2)
 
 
 def _state_on_disk(run_dir: Path, fingerprint: str, needs_eval: bool) -> str:

@@ -230,6 +230,18 @@ def write_progress(path: Path, rows: list[dict[str, float]]) -> None:
     atomic_write(path, lambda p: p.write_text(buf.getvalue()))
 
 
+def seeds_sharing_clock(run_dir: str | Path) -> int:
+    """How many runs shared the training clock of ``run_dir``'s progress.csv: the seeds its
+    process trained together (``meta.json``'s ``trainer.seeds_in_process``; 1 for a run
+    trained alone, or one whose meta.json is absent or predates the field). Divide its
+    ``time`` by it for the run's own share. A corrupt meta.json raises :class:`CorruptFile`."""
+    meta = Path(run_dir) / "meta.json"
+    if not meta.exists():
+        return 1
+    trainer = read_json(meta).get("trainer", {})
+    return max(1, int(trainer.get("seeds_in_process", 1)))
+
+
 def _parse_cell(v: str | None) -> float | int | None:
     if v in ("", None):
         return None

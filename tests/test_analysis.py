@@ -601,6 +601,27 @@ def test_compute_table_sums_wall_time_and_steps(tmp_path):
     assert R.compute_table(tmp_path / "nothing").empty
 
 
+def test_compute_table_charges_each_run_of_a_seed_group_its_share(tmp_path):
+    # Two seeds trained in one process share one clock of 400 s; a third seed trained alone
+    # for 300 s. The group's runs are each charged 200 s, as the sweep manifest charges them.
+    for seed, (clock, sharing) in enumerate([(400.0, 2), (400.0, 2), (300.0, 1)]):
+        rd = tmp_path / "runs" / "ppo" / "Hopper-v5" / f"seed{seed}"
+        rd.mkdir(parents=True)
+        cfg = {"algo": "ppo", "env_id": "Hopper-v5", "seed": seed}
+        (rd / "config.json").write_text(
+            json.dumps({**cfg, "steps_per_epoch": 50, "total_steps": 100})
+        )
+        (rd / "progress.csv").write_text(
+            f"epoch,total_steps,time\n0,50,{clock / 2}\n1,100,{clock}\n"
+        )
+        (rd / "meta.json").write_text(json.dumps({"trainer": {"seeds_in_process": sharing}}))
+        (rd / "done.json").write_text(json.dumps({"best_ret_mean": 1.0}))
+    (tmp_path / "manifest.json").write_text(json.dumps({"profile": "x", "jobs": []}))
+    t = R.compute_table(tmp_path).set_index("algo")
+    assert t.loc["ppo", "train_hours"] == pytest.approx((200.0 + 200.0 + 300.0) / 3600)
+    assert t.loc["ppo", "sps_median"] == pytest.approx(100 / 200.0)
+
+
 def test_multiplier_diagnostics_flag_an_eta_outside_the_returns():
     rows = []
     for seed, etas in [(0, [5.0, 6.0, 7.0, 8.0]), (1, [5.0, -900.0, 7.0, 4000.0])]:

@@ -285,7 +285,8 @@ def compute_table(results: str | os.PathLike) -> pd.DataFrame:
     """Compute spent on the finished runs, per (env, algorithm) (:data:`COMPUTE_COLUMNS`).
 
     ``train_hours``: the summed training wall time of the runs (the last ``time`` of each
-    ``progress.csv``, which counts resumed parts and not the pauses); ``sps_median``: the median
+    ``progress.csv``, which counts resumed parts and not the pauses, divided among the seeds
+    of a seed group that shared it); ``sps_median``: the median
     over runs of steps / training wall time; ``eval_hours``: the evaluation wall time the sweep
     manifest recorded (NaN where it has none). Wall times overlap when jobs ran in parallel.
     """
@@ -299,10 +300,14 @@ def compute_table(results: str | os.PathLike) -> pd.DataFrame:
         for e in load_manifest(results).get("jobs", [])
         if e.get("eval_seconds") is not None
     }
+    from paper_repro.train import seeds_sharing_clock
+
     progress = load_progress(results, finished_only=True)
     wall = (
         progress.groupby("run_dir")["time"].last() if "time" in progress else pd.Series(dtype=float)
     )
+    # A seed group's runs share one clock: each is charged its share, as in the manifest.
+    wall = wall / [seeds_sharing_clock(results / rd) for rd in wall.index]
     rows = [
         {
             "env_id": r.env_id,
