@@ -450,16 +450,19 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         )
         runs_wait = "run of the next seed waits" if waiting == 1 else "runs of the next seed wait"
         status += f"; {waiting} finished {runs_wait} for its other cells." if waiting else "."
-    status += (
-        " The study runs seed by seed, so a partial grid compares like with like; every verdict"
-        " below is the pre-registered analysis of those runs, and with fewer than 3 seeds per"
-        " cell it is undecided by construction."
-    )
     if done < STUDY_RUNS:
         status += (
+            " The study runs seed by seed, so a partial grid compares like with like; every"
+            " verdict below is the pre-registered analysis of those runs, and with fewer than 3"
+            " seeds per cell it is undecided by construction."
             " **These are interim looks, not the study's result**: the pre-registered analysis"
             " is the one of all 10 seeds, a test repeated as seeds arrive is not corrected for"
             " the repetition, and a verdict now may not survive to the end."
+        )
+    else:
+        status += (
+            " Every verdict below is the pre-registered analysis of all of them; the looks"
+            " published while the grid filled changed neither the plan nor when it stopped."
         )
     lines = [
         status,
