@@ -258,7 +258,9 @@ def test_the_paper_budget_status_says_which_seeds_the_analysis_uses(
     assert status.startswith(f"**Status: {finished} of 60 runs trained and evaluated**")
     if says is None:
         assert "The analysis uses" not in status and "interim" not in status
-        assert "partial grid" not in status and "the pre-registered analysis of all of them" in status
+        assert (
+            "partial grid" not in status and "the pre-registered analysis of all of them" in status
+        )
     else:
         assert says in status and "**These are interim looks, not the study's result**" in status
 

@@ -342,8 +342,8 @@ def test_progress_rows_round_trip_byte_for_byte(tmp_path):
 
 def test_cppo_code_with_its_penalty_off_is_ppo_bit_for_bit(tmp_path):
     """u_t = 0 (delay 0) turns cppo-code into PPO at the same gamma: the same progress file,
-    but for the timing columns and the multipliers cppo-code logs (nu as eta, lambda, beta),
-    which PPO does not have and which no longer touch the update."""
+    but for the timing columns and the multipliers cppo-code logs (nu as eta, lambda, beta,
+    the penalised share of steps, here 0), which PPO does not have and which no longer touch the update."""
     common = {"steps_per_epoch": 800, "num_envs": 2, "max_ep_len": 200, "hidden": "16"}
     runs = {}
     for algo, extra in (("ppo", {"gamma": 0.999}), ("cppo-code", {"delay": 0.0})):
@@ -358,13 +358,14 @@ def test_cppo_code_with_its_penalty_off_is_ppo_bit_for_bit(tmp_path):
         )
         assert res.config.gamma == 0.999  # cppo-code's own Hopper setting; PPO's by override
         runs[algo] = comparable_progress(read_progress(tmp_path / algo / "progress.csv"))
-    multipliers = ("eta", "lam", "beta")
+    multipliers = ("eta", "lam", "beta", "penalised_frac")
     ppo, code = runs["ppo"], runs["cppo-code"]
     assert [{k: v for k, v in r.items() if k not in multipliers} for r in ppo] == [
         {k: v for k, v in r.items() if k not in multipliers} for r in code
     ]
     assert all(r[k] is None for r in ppo for k in multipliers)
     assert all(r["lam"] is not None for r in code)
+    assert all(r["penalised_frac"] == 0.0 for r in code)  # delay 0: no step is penalised
     a = load_file(str(tmp_path / "ppo" / "policy_final.safetensors"))
     b = load_file(str(tmp_path / "cppo-code" / "policy_final.safetensors"))
     assert a.keys() == b.keys() and all(bool((a[k] == b[k]).all()) for k in a)
@@ -380,6 +381,8 @@ def test_cppo_code_with_its_penalty_off_is_ppo_bit_for_bit(tmp_path):
     )
     on = comparable_progress(read_progress(tmp_path / "on" / "progress.csv"))
     assert [r["loss_pi"] for r in on] != [r["loss_pi"] for r in code]
+    # nu_start far above every return estimate: the first epoch penalises every step with V != 0.
+    assert on[0]["penalised_frac"] > 0.9 and all(0.0 <= r["penalised_frac"] <= 1.0 for r in on)
 
 
 @pytest.mark.slow
@@ -405,8 +408,12 @@ def test_gradient_eta_rule_reproduces_the_committed_lite_runs(tmp_path, algo):
         progress_bar=False,
         stop_after_epochs=3,
     )
-    ours = comparable_progress(read_progress(tmp_path / "progress.csv"))
     theirs = comparable_progress(read_progress(run / "progress.csv"))[:3]
+    # Columns added since (penalised_frac) are not in the committed file.
+    ours = [
+        {k: r[k] for k in theirs[0]}
+        for r in comparable_progress(read_progress(tmp_path / "progress.csv"))
+    ]
     assert ours == theirs
 
 
