@@ -70,9 +70,9 @@ ALGO_STAT_COLUMNS = (
     "loss_pg",
     "loss_v",
     "pi_iters",
-    # The share of the epoch's steps whose advantage the authors' CVaR/CMDP penalty lowered
-    # (cppo-code, pg-cmdp-code): whether their constraint acts at all. Files written before
-    # it lack the column (read_progress accepts them).
+    # The share of the epoch's steps the authors' constraint acts on (cppo-code: the advantage
+    # lowered; pg-cmdp-code: the baseline shifted, est_t < nu): whether it acts at all. Files
+    # written before it lack the column (read_progress accepts them).
     "penalised_frac",
 )
 TIMING_COLUMNS = ("time", "epoch_time", "sps")
