@@ -43,6 +43,7 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -135,6 +136,16 @@ def load_agent(
     The networks are in eval mode with parameters frozen (attacks differentiate w.r.t. inputs
     only). Raises ValueError if ``run_dir`` is not a run folder or lacks that policy file.
     """
+    algo, cfg = _load_algorithm(run_dir, policy)
+    actor, critic = algo.actor, algo.critic
+    for net in (actor, critic):
+        net.eval()
+        net.requires_grad_(False)
+    return actor, critic, cfg
+
+
+def _load_algorithm(run_dir: str | Path, policy: str) -> tuple[Any, BaseConfig]:
+    """The run's algorithm object (its config's) with that policy file's actor and critic."""
     from paper_repro.train import build_algorithm, load_actor_critic, load_policy
 
     if policy not in POLICIES:
@@ -168,11 +179,7 @@ def load_agent(
     with torch.random.fork_rng(devices=[]):  # build_algorithm seeds torch's global generator
         algo = build_algorithm(cfg, spec)
     load_actor_critic(tensors, algo)
-    actor, critic = algo.actor, algo.critic
-    for net in (actor, critic):
-        net.eval()
-        net.requires_grad_(False)
-    return actor, critic, cfg
+    return algo, cfg
 
 
 # -- episodes ---------------------------------------------------------------------------------
@@ -761,3 +768,84 @@ def _risk_rows(
         if bar is not None:
             bar.close()
     return rows
+
+
+# -- how the authors' CVaR penalty acts -------------------------------------------------------
+PENALTY_ALGOS = ("cppo-code",)
+
+
+def penalty_activity(
+    run_dir: str | Path,
+    epochs: int = 1,
+    seed: int = 0,
+    multipliers: tuple[float, float] | None = None,
+) -> dict[str, Any]:
+    """How the authors' CVaR penalty (``cppo-code``, docs/method.md) acts on a finished run:
+    ``epochs`` fresh training epochs (the run's ``steps_per_epoch`` over its ``num_envs``
+    copies, actions sampled as in training) of its final actor and critic, penalised with the
+    nu and lambda of its last epoch (``progress.csv``'s ``eta`` and ``lam``), or with
+    ``multipliers = (nu, lam)``.
+
+    Returns ``penalised`` (share of steps with u_t > 0), ``capped`` (share of those whose u_t is
+    the cap ``cvar_clip_ratio * |V(s_t)|``), ``penalty_mean`` (mean u_t over penalised steps,
+    times the whole-buffer multiplicity if the run has the bug; reward units),
+    ``advantage_std`` (std of the GAE advantages before the penalty and before normalisation,
+    the same units), ``return_so_far_median`` (median undiscounted return of the path before a
+    penalised step: small means the first steps of paths), NaN where nothing is penalised.
+    """
+    from paper_repro.algos.cppo_code import per_step_penalty, whole_buffer_multiplicity
+    from paper_repro.algos.ppo import PPO
+    from paper_repro.fastenv import make_env_batch
+    from paper_repro.rollout import collect_rollout, estimated_returns, evaluate_values
+    from paper_repro.train import read_progress
+
+    if int(epochs) < 1:
+        raise ValueError(f"epochs must be a positive integer; got {epochs!r}")
+    algo, cfg = _load_algorithm(run_dir, "final")
+    if cfg.algo not in PENALTY_ALGOS:
+        raise ValueError(
+            f"{run_dir}: a {cfg.algo} run has no per-step CVaR penalty; "
+            f"penalty_activity takes runs of {', '.join(PENALTY_ALGOS)}"
+        )
+    if multipliers is None:
+        last = read_progress(Path(run_dir) / "progress.csv")[-1]
+        nu, lam = float(last["eta"]), float(last["lam"])
+    else:
+        nu, lam = (float(x) for x in multipliers)
+    envs = make_env_batch(cfg.env_id, cfg.num_envs, int(seed), cfg.max_ep_len, cfg.env_backend, 1)
+    rng = np.random.Generator(np.random.PCG64(int(seed)))
+    pens, caps, sizes, advs, so_far = [], [], [], [], []
+    try:
+        for _ in range(int(epochs)):
+            rollout = collect_rollout(algo.actor, envs, cfg.steps_per_env, rng)
+            evaluate_values(rollout, algo.critic)
+            adv, _ = PPO.advantages(algo, rollout)  # GAE alone: the penalty is what we measure
+            u = per_step_penalty(estimated_returns(rollout), rollout.val, nu, lam, cfg)
+            pen = u > 0
+            caps.append(pen & (u >= np.abs(rollout.val) * cfg.cvar_clip_ratio))
+            if cfg.whole_buffer_bug:
+                u = u * whole_buffer_multiplicity(rollout)
+            pens.append(pen)
+            sizes.append(u[pen])
+            advs.append(adv.ravel())
+            so_far.append(rollout.return_so_far[pen])
+    finally:
+        envs.close()
+    pen, cap = np.concatenate([p.ravel() for p in pens]), np.concatenate([c.ravel() for c in caps])
+    size, sofar = np.concatenate(sizes), np.concatenate(so_far)
+    n_pen = int(pen.sum())
+    return {
+        "run_dir": str(run_dir),
+        "algo": cfg.algo,
+        "seed": cfg.seed,
+        "gamma": cfg.gamma,
+        "whole_buffer_bug": bool(cfg.whole_buffer_bug),
+        "nu": nu,
+        "lam": lam,
+        "steps": int(pen.size),
+        "penalised": n_pen / pen.size,
+        "capped": float(cap.sum() / n_pen) if n_pen else math.nan,
+        "penalty_mean": float(size.mean()) if n_pen else math.nan,
+        "advantage_std": float(np.concatenate(advs).std()),
+        "return_so_far_median": float(np.median(sofar)) if n_pen else math.nan,
+    }

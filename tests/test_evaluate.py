@@ -629,3 +629,49 @@ def test_a_finished_row_comes_back_at_the_level_asked_for(hopper_run, tmp_path, 
     monkeypatch.setattr(ev, "run_episodes", lambda *a, **k: pytest.fail("row redone"))
     again = evaluate_runs([hopper_run], "noise", levels=grid, episodes=2, out=out, progress=False)
     assert list(again["level"]) == grid
+
+
+# -- the authors' CVaR penalty on a trained run ------------------------------------------------
+@pytest.fixture(scope="module")
+def cppo_code_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cppo-code")
+    train(
+        "cppo-code",
+        env_id="Hopper-v5",
+        seed=0,
+        total_steps=2000,
+        out=out,
+        overrides={"steps_per_epoch": 1000, "num_envs": 2, "max_ep_len": 200, "hidden": "16"},
+        progress_bar=False,
+    )
+    return str(out)
+
+
+def test_penalty_activity_measures_the_authors_penalty(cppo_code_run):
+    cfg = load_agent(cppo_code_run)[2]
+    own = ev.penalty_activity(cppo_code_run, epochs=2, seed=3)
+    assert own == ev.penalty_activity(cppo_code_run, epochs=2, seed=3)  # seeded
+    assert own["steps"] == 2 * 1000 and 0.0 <= own["penalised"] <= 1.0
+    assert own["advantage_std"] > 0
+    # nu below every estimate: nothing is penalised.
+    off = ev.penalty_activity(cppo_code_run, seed=3, multipliers=(-1e9, 1.0))
+    assert off["penalised"] == 0.0 and math.isnan(off["penalty_mean"])
+    assert math.isnan(off["capped"]) and math.isnan(off["return_so_far_median"])
+    # nu far above every estimate and lambda tiny: every step is penalised, by
+    # delay * lam / (1 - alpha) * (nu - est_t), far under the cap, and est_t is nothing beside nu.
+    nu, lam = 1e9, 1e-14
+    tiny = ev.penalty_activity(cppo_code_run, seed=3, multipliers=(nu, lam))
+    assert tiny["penalised"] == 1.0 and tiny["capped"] == 0.0
+    expected = cfg.delay * lam / (1.0 - cfg.alpha) * nu
+    assert tiny["penalty_mean"] == pytest.approx(expected, rel=1e-5)
+    # A large lambda: every penalised step is held at the cap.
+    big = ev.penalty_activity(cppo_code_run, seed=3, multipliers=(nu, 1e9))
+    assert big["penalised"] == 1.0 and big["capped"] == 1.0
+    assert big["advantage_std"] == tiny["advantage_std"]  # the same epoch, before the penalty
+
+
+def test_penalty_activity_refuses_runs_without_the_penalty(hopper_run, cppo_code_run):
+    with pytest.raises(ValueError, match="a ppo run has no per-step CVaR penalty.*cppo-code"):
+        ev.penalty_activity(hopper_run)
+    with pytest.raises(ValueError, match="epochs must be a positive integer"):
+        ev.penalty_activity(cppo_code_run, epochs=0)
