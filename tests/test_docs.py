@@ -301,7 +301,17 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
         "    - a vs e, final return (lite: holds, now: does not hold).",
         "  - leaves undecided (1):",
         "    - c vs d, drop under mass (lite: undecided, now: undecided).",
+        "  - no longer decided: none.",
+        "  - confirms: none.",
+        "  - decides: none.",
     ]
+    # Lite decided none of the rows: the three outcomes of a decided lite row are named at once.
+    summary["vs_lite"] = {"leaves undecided": 1}
+    (tmp_path / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
+    assert study_block(tmp_path).splitlines()[-1] == (
+        "  - overturns, no longer decided, confirms: none; lite decided none of these rows"
+        " after its correction."
+    )
 
 
 def test_the_findings_end_with_the_studys_primary_verdict_when_its_figures_are_there(tmp_path):
