@@ -500,14 +500,15 @@ def study_block(figures_dir: str | os.PathLike) -> str:
                 lines.append(f"  - {outcome} ({vs[outcome]})" + (":" if rows else "."))
                 lines += [f"    - {r}." for r in rows]
         # Say what it does to none of them too: an absent category is an answer, not a gap.
+        missing = [o for o in LITE_OUTCOMES if o not in vs]
         of_decided = [o for o in LITE_OUTCOMES if o not in ("decides", "leaves undecided")]
-        if not any(o in vs for o in of_decided):
+        if set(of_decided) <= set(missing):  # one reason covers all three
             lines.append(
                 f"  - {', '.join(of_decided)}: none; lite decided none of these rows after its"
                 " correction."
             )
-        else:
-            lines += [f"  - {o}: none." for o in LITE_OUTCOMES if o not in vs]
+            missing = [o for o in missing if o not in of_decided]
+        lines += [f"  - {o}: none." for o in missing]
     return "\n".join(lines)
 
 

@@ -308,10 +308,11 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
     # Lite decided none of the rows: the three outcomes of a decided lite row are named at once.
     summary["vs_lite"] = {"leaves undecided": 1}
     (tmp_path / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
-    assert study_block(tmp_path).splitlines()[-1] == (
+    assert study_block(tmp_path).splitlines()[-2:] == [
         "  - overturns, no longer decided, confirms: none; lite decided none of these rows"
-        " after its correction."
-    )
+        " after its correction.",
+        "  - decides: none.",
+    ]
 
 
 def test_the_findings_end_with_the_studys_primary_verdict_when_its_figures_are_there(tmp_path):
