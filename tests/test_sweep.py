@@ -469,6 +469,7 @@ def test_a_table_of_an_earlier_version_is_evaluated_again_and_the_dry_run_says_s
     assert sweep_plan(path, results)[1][0]["state"] == "evaluated"
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray instance at a time (see pyproject addopts)
 def test_interrupted_local_sweep_resumes_to_the_results_of_an_uninterrupted_ray_sweep(tmp_path):
     path = write_profile(tmp_path, tiny_profile())
     # Uninterrupted, with Ray on a local instance (2 CPUs).
