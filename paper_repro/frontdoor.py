@@ -487,6 +487,12 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         )
         rows = named.get(f["family"], [])
         lines.append(line + (": " + "; ".join(rows) + "." if rows else "."))
+        equivalent = summary.get("equivalent_rows", {}).get(f["family"], [])
+        if equivalent:
+            lines.append(
+                f"  - equivalent within the margin (exploratory), {len(equivalent)} of "
+                f"{f['rows']}: " + "; ".join(equivalent) + "."
+            )
         lines += [f"  - {r}." for r in summary.get("family_numbers", {}).get(f["family"], [])]
     vs, vs_rows = summary.get("vs_lite", {}), summary.get("vs_lite_rows", {})
     if vs:

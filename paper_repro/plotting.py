@@ -502,7 +502,7 @@ def claims_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
     fig, axes = plt.subplots(
         1,
         len(panels),
-        figsize=(2.6 + width * len(panels), 1.7 + 0.42 * len(rows)),
+        figsize=(2.6 + width * len(panels), 1.7 + 0.58 * len(rows)),
         squeeze=False,
         sharey=True,
         layout="constrained",
@@ -521,7 +521,8 @@ def claims_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
             ax.text(
                 j,
                 i,
-                f"{r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}\n[{r.poi_lo:.2f}, {r.poi_hi:.2f}]",
+                f"{r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}\n[{r.poi_lo:.2f}, {r.poi_hi:.2f}]"
+                + effect_label(r),
                 ha="center",
                 va="center",
                 fontsize=6.5,
@@ -540,10 +541,26 @@ def claims_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
     fig.colorbar(im, ax=list(axes[0]), label="P(target better than baseline)", shrink=0.8)
     fig.suptitle(
         f"{title}\n{caption}. ✓ holds, ✗ does not hold, ? undecided (interval and rank test must"
-        " agree); framed: a task the paper emphasises",
+        " agree); framed: a task the paper emphasises.\nThird line: the relative effect (IQM"
+        f" ratio - 1, or difference over the baseline's scale); {EQUIVALENT_MARK} equivalent:"
+        " its 90% interval inside the margin, both one-sided tests agreeing, after the"
+        " family's correction",
         fontsize=9,
     )
     return fig
+
+
+EQUIVALENT_MARK = "≈"
+
+
+def effect_label(row: Any) -> str:
+    """A cell's effect line: "\n+5% ≈" (≈ when the row is equivalent after the correction),
+    or "" for a row without an effect."""
+    effect = getattr(row, "effect", np.nan)
+    if not np.isfinite(effect):
+        return ""
+    mark = f" {EQUIVALENT_MARK}" if getattr(row, "equivalence", "") == "equivalent" else ""
+    return f"\n{effect:+.0%}{mark}"
 
 
 # Verdict -> marker colour of :func:`interval_figure` (suggestive: the light shade).
@@ -559,11 +576,15 @@ UNDECIDED_COLOUR = "#737373"
 def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure:
     """P(target better than baseline) with its 95% interval, one line per comparison, the
     comparisons of each panel (a family of questions) in a block of their own, stacked; the
-    marker says the verdict after the family's correction. For one task's many questions,
-    where a heatmap would be a diagonal of mostly empty panels. ``cells``: the frame of
-    :func:`claims_figure` (``col`` is not used)."""
+    marker says the verdict after the family's correction. Beside it, the relative effect with
+    its 95% (thin) and 90% (thick) intervals and the equivalence margin (shaded): "how large",
+    beside "which side". For one task's many questions, where a heatmap would be a diagonal of
+    mostly empty panels. ``cells``: the frame of :func:`claims_figure` (``col`` is not used)."""
     from matplotlib.lines import Line2D
     from matplotlib.transforms import blended_transform_factory
+
+    def at_right(a: Any) -> Any:
+        return blended_transform_factory(a.transAxes, a.transData)
 
     if cells.empty:
         return _no_comparisons_figure(title, caption)
@@ -571,51 +592,84 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
     sizes = [int((cells["panel"] == p).sum()) for p in panels]
     fig, axes = plt.subplots(
         len(panels),
-        1,
-        figsize=(10, 1.6 + 0.5 * len(panels) + 0.24 * sum(sizes)),
-        sharex=True,
+        2,
+        figsize=(13, 1.6 + 0.5 * len(panels) + 0.24 * sum(sizes)),
+        sharex="col",
         squeeze=False,
-        gridspec_kw={"height_ratios": [n + 0.6 for n in sizes]},
+        gridspec_kw={"height_ratios": [n + 0.6 for n in sizes], "width_ratios": [1.15, 1]},
         layout="constrained",
     )
-    for ax, panel in zip(axes[:, 0], panels, strict=True):
+    effects = pd.to_numeric(cells.get("effect_lo", pd.Series(dtype=float)), errors="coerce")
+    his = pd.to_numeric(cells.get("effect_hi", pd.Series(dtype=float)), errors="coerce")
+    margins = pd.to_numeric(cells.get("margin", pd.Series(dtype=float)), errors="coerce")
+    span = float(np.nanmax([0.3, *np.abs(effects.dropna()), *np.abs(his.dropna())]))
+    span = min(span, 1.0) * 1.05
+    for (ax, ex), panel in zip(axes, panels, strict=True):
         sub = cells[cells["panel"] == panel].reset_index(drop=True)
-        at_right = blended_transform_factory(ax.transAxes, ax.transData)
         for k, r in enumerate(sub.itertuples()):
             colour = VERDICT_COLOUR.get(r.verdict, UNDECIDED_COLOUR)
             if np.isfinite(r.poi):
                 ax.errorbar(
-                    r.poi,
-                    k,
-                    xerr=[[r.poi - r.poi_lo], [r.poi_hi - r.poi]],
-                    fmt="o",
-                    color=colour,
-                    ms=4,
-                    capsize=2,
-                    lw=1.2,
-                )
-                mark = f"{r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}"
-            else:
-                mark = "no P (see the table)"
-            ax.text(1.01, k, mark, transform=at_right, va="center", fontsize=7.5, color=colour)
+                    r.poi, k, xerr=[[r.poi - r.poi_lo], [r.poi_hi - r.poi]],
+                    fmt="o", color=colour, ms=4, capsize=2, lw=1.2,
+                )  # fmt: skip
+            _effect_line(ex, k, r)
+            mark = (
+                f"P {r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}"
+                if np.isfinite(r.poi)
+                else "no P (see the table)"
+            )
+            mark += effect_label(r).replace("\n", "; ")
+            ex.text(1.01, k, mark, transform=at_right(ex), va="center", fontsize=7.5, color=colour)
         ax.axvline(0.5, color="k", lw=0.8, ls="--")
         ax.set_xlim(-0.02, 1.02)  # a marker at P = 0 or 1 shows whole
         ax.set_ylim(len(sub) - 0.5, -0.5)  # the first comparison on top
         ax.set_yticks(range(len(sub)), sub["row"], fontsize=7.5)
         ax.tick_params(axis="y", length=0)
         ax.set_title(panel, fontsize=9, loc="left")
+        m = float(margins[cells["panel"] == panel].max()) if len(margins) else np.nan
+        if np.isfinite(m):
+            ex.axvspan(-m, m, color="#c7e9c0", alpha=0.6, lw=0)
+        ex.axvline(0.0, color="k", lw=0.8, ls="--")
+        ex.set_xlim(-span, span)
+        ex.set_ylim(len(sub) - 0.5, -0.5)
+        ex.set_yticks([])
+        ex.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:+.0%}"))
     axes[-1, 0].set_xlabel("P(target better than baseline), with its 95% bootstrap interval")
+    axes[-1, 1].set_xlabel(
+        "relative effect (IQM ratio - 1, or difference over the baseline's scale): 95% thin,"
+        " 90% thick; shaded: the equivalence margin"
+    )
     legend = [
         Line2D([], [], marker="o", ls="", color=c, label=f"{VERDICT_MARK[v]} {v}")
         for v, c in VERDICT_COLOUR.items()
-    ] + [Line2D([], [], marker="o", ls="", color=UNDECIDED_COLOUR, label="? undecided")]
-    fig.legend(handles=legend, loc="outside lower center", ncol=5, fontsize=8, frameon=False)
+    ] + [
+        Line2D([], [], marker="o", ls="", color=UNDECIDED_COLOUR, label="? undecided"),
+        Line2D([], [], marker="D", ls="", color=EQUIVALENT_COLOUR, label="≈ equivalent"),
+    ]
+    fig.legend(handles=legend, loc="outside lower center", ncol=6, fontsize=8, frameon=False)
     fig.suptitle(
         f"{title}\n{caption}. A verdict needs the interval and the rank test to agree, then the"
         " family's correction; (✓)/(✗): decided on its own p only",
         fontsize=9,
     )
     return fig
+
+
+EQUIVALENT_COLOUR = "#238b45"
+
+
+def _effect_line(ax: Any, k: int, r: Any) -> None:
+    """Row ``k`` of an effect panel: the relative effect with its 95% and 90% intervals, green
+    diamonds when the row is equivalent after its family's correction; nothing without one."""
+    effect = getattr(r, "effect", np.nan)
+    if not np.isfinite(effect):
+        return
+    eq = getattr(r, "equivalence", "") == "equivalent"
+    colour = EQUIVALENT_COLOUR if eq else UNDECIDED_COLOUR
+    ax.plot([r.effect_lo, r.effect_hi], [k, k], color=colour, lw=0.9)
+    ax.plot([r.effect_lo90, r.effect_hi90], [k, k], color=colour, lw=2.6)
+    ax.plot(effect, k, marker="D" if eq else "o", color=colour, ms=4)
 
 
 def spearman_figure(

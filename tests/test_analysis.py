@@ -1671,7 +1671,8 @@ def test_family_numbers_spell_out_every_row_of_a_family_with_its_own_numbers():
         "undecided"
     ]
     assert C.family_numbers(rows, "S2") == []
-    assert set(C.PAPER_HOPPER_SPELLED_OUT) <= {f for f, *_ in C.paper_hopper_plan()}
+    planned = C.paper_hopper_plan() + C.paper_hopper_exploratory_plan()
+    assert set(C.PAPER_HOPPER_SPELLED_OUT) <= {f for f, *_ in planned}
 
 
 def test_interval_figure_stacks_each_familys_rows_with_their_intervals_and_no_text_overlaps():

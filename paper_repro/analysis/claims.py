@@ -19,9 +19,14 @@ import pandas as pd
 
 from paper_repro.analysis.results import env_family, sorted_envs
 from paper_repro.analysis.stats import (
+    MARGIN,
     MIN_SEEDS,
     N_BOOT,
     N_PERM,
+    effect_interval,
+    equivalence_p,
+    equivalence_verdict,
+    iqm,
     iqm_ci,
     mann_whitney_p,
     probability_of_improvement_ci,
@@ -54,6 +59,7 @@ STRONG_ATTACKS = ("critic", "mad")  # SA-PPO's attacks (not in the paper)
 # Where the paper says CPPO's advantage is largest ("especially in ..."), per claim.
 PAPER_EMPHASIS: dict[str, tuple[str, ...]] = {
     "return": ("HalfCheetah", "Swimmer", "Hopper"),  # Sec. 5.2
+    "return_smoothed": ("HalfCheetah", "Swimmer", "Hopper"),
     "mass": ("Swimmer", "Hopper"),  # Sec. 5.3
     "noise": ("Swimmer", "Hopper"),  # Sec. 5.4
     "fgsm": ("Swimmer", "Hopper", "HalfCheetah"),  # Appendix C
@@ -64,6 +70,12 @@ CLAIM_TEXT: dict[str, tuple[str, str]] = {
     "return": (
         "5.2",
         "CPPO learns a better policy than every baseline on every task (Fig. 1, Table 1)",
+    ),
+    # Exploratory (added after the paper-hopper study): Sec. 5.2 on a stable best-policy
+    # measure, in a family of its own so that the families above keep their rows.
+    "return_smoothed": (
+        "5.2 (exploratory)",
+        "CPPO learns a better policy than every baseline, on the best 10-epoch mean return",
     ),
     "mass": (
         "5.3",
@@ -108,6 +120,36 @@ DISCOUNT_ABLATION: tuple[tuple[str, str, str, str], ...] = (
 ABLATION_DISTURBANCES = (*ROBUSTNESS_DISTURBANCES, *STRONG_ATTACKS)
 
 
+# -- how large the effect is, and what it rules out -------------------------------------------
+# The smallest effect of interest, one place for every measure: a row is "equivalent" when the
+# 90 % interval of its relative effect lies inside +-EQUIVALENCE_MARGINS[metric] (two one-sided
+# tests, paper_repro.analysis.stats). 10 % of the baseline: a gain or loss of a tenth of PPO's
+# return is the smallest a user would change algorithms for; at 10 seeds it is also about the
+# smallest effect the study can bound (docs/method.md, "Effect sizes and equivalence").
+EQUIVALENCE_MARGINS: dict[str, float] = {
+    "final_ret": MARGIN,
+    "best_ret_mean": MARGIN,
+    "best_ret_smooth": MARGIN,
+    "ret_undisturbed": MARGIN,
+    "ret_disturbed": MARGIN,
+    "drop": MARGIN,
+    "norm_drop": MARGIN,
+    "vfr_critic": MARGIN,
+    "vfr_mc": MARGIN,
+    "vfr_mc_099": MARGIN,
+    "ret_cvar": MARGIN,
+}
+# Measures whose difference is scaled by another column of the baseline (its IQM over the
+# baseline's runs): a drop is a difference of returns, so it is read against the return it
+# comes from. Every other measure is a ratio of IQMs where all values are positive, else a
+# difference over the baseline's own |IQM|.
+EFFECT_REFERENCE: dict[str, str] = {"drop": "ret_undisturbed"}
+EFFECT_COLUMNS = [
+    "effect_kind", "effect", "effect_lo", "effect_hi", "effect_lo90", "effect_hi90",
+    "margin", "p_equiv", "equivalence",
+]  # fmt: skip
+
+
 CLAIM_COLUMNS = [
     "claim",
     "section",
@@ -134,10 +176,15 @@ CLAIM_COLUMNS = [
     "paper_emphasis",
     "verdict",
     "verdict_text",
+    *EFFECT_COLUMNS,
 ]
 # What :func:`correct_claims` adds: the row's family, how many rows of it have a test, its
-# Holm-adjusted p-value, and the verdict after the correction (verdict_text follows it).
-CORRECTION_COLUMNS = ["family", "family_rows", "p_holm", "verdict_corrected"]
+# Holm-adjusted p-value, and the verdict after the correction (verdict_text follows it); the
+# same for the equivalence test (its Holm-adjusted TOST p and the equivalence after it).
+CORRECTION_COLUMNS = [
+    "family", "family_rows", "p_holm", "verdict_corrected", "p_equiv_holm",
+    "equivalence_corrected",
+]  # fmt: skip
 
 
 def _values(df: pd.DataFrame, algo: str, value: str, env_id: str | None = None) -> np.ndarray:
@@ -205,6 +252,50 @@ def compare(
         out["poi_lo"], out["poi_hi"], n_min, 0.5, min_seeds, p_value=out["p_value"]
     )
     out["verdict_text"] = verdict_text(out["verdict"], n_min)
+    out.update(effect_columns(df, value, target, baseline, env_ids, n_boot, seed, min_seeds))
+    return out
+
+
+def effect_columns(
+    df: pd.DataFrame,
+    value: str,
+    target: str,
+    baseline: str,
+    env_ids: Sequence[str],
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+    min_seeds: int = MIN_SEEDS,
+) -> dict[str, Any]:
+    """:data:`EFFECT_COLUMNS` of one comparison: the relative effect of ``target`` against
+    ``baseline`` on ``value`` with its intervals (a ratio of IQMs, or a difference over the
+    reference of :data:`EFFECT_REFERENCE` / the baseline's |IQM|), the margin of
+    :data:`EQUIVALENCE_MARGINS`, the TOST p-value and the equivalence verdict. NaN / "no data"
+    where a group is empty or the reference is not positive."""
+    xs = {e: _values(df, target, value, e) for e in env_ids}
+    ys = {e: _values(df, baseline, value, e) for e in env_ids}
+    margin = EQUIVALENCE_MARGINS.get(value, MARGIN)
+    out: dict[str, Any] = dict.fromkeys(EFFECT_COLUMNS, math.nan)
+    out.update(effect_kind="", margin=margin, equivalence="no data")
+    if not env_ids or any(not (xs[e].size and ys[e].size) for e in env_ids):
+        return out
+    positive = all((xs[e] > 0).all() and (ys[e] > 0).all() for e in env_ids)
+    kind = "ratio" if positive and value not in EFFECT_REFERENCE else "difference"
+    scale = None
+    if value in EFFECT_REFERENCE:
+        ref = {e: _values(df, baseline, EFFECT_REFERENCE[value], e) for e in env_ids}
+        scale = {e: abs(float(iqm(r))) if r.size else math.nan for e, r in ref.items()}
+    elif kind == "difference":
+        scale = {e: abs(float(iqm(ys[e]))) for e in env_ids}
+    if scale is not None and not all(np.isfinite(v) and v > 0 for v in scale.values()):
+        return out
+    e = effect_interval(xs, ys, kind, scale, n_boot=n_boot, seed=seed)
+    p = equivalence_p(xs, ys, margin, kind, scale, n_perm=min(n_boot, N_PERM), seed=seed)
+    out.update(
+        effect_kind=kind,
+        effect=e.point, effect_lo=e.lo, effect_hi=e.hi, effect_lo90=e.lo90, effect_hi90=e.hi90,
+        p_equiv=p,
+        equivalence=equivalence_verdict(e.lo90, e.hi90, e.n_min, margin, min_seeds, p_value=p),
+    )  # fmt: skip
     return out
 
 
@@ -234,11 +325,16 @@ def _claim_row(
     }
 
 
+# The claim a return measure's rows belong to: the smoothed best-policy return was added after
+# the paper-hopper study, so its rows are exploratory and make a family of their own.
+RETURN_CLAIM_OF_METRIC = {"best_ret_smooth": "return_smoothed"}
+
+
 def return_claims(
     best: pd.DataFrame,
     targets: Sequence[str] = TARGETS,
     baselines: Sequence[str] = BASELINES,
-    metrics: Sequence[str] = ("best_ret_mean", "final_ret"),
+    metrics: Sequence[str] = ("best_ret_mean", "final_ret", "best_ret_smooth"),
     n_boot: int = N_BOOT,
     min_seeds: int = MIN_SEEDS,
 ) -> pd.DataFrame:
@@ -262,7 +358,8 @@ def return_claims(
                     if not ids:
                         continue
                     s = compare(best, metric, t, b, ids, True, n_boot, min_seeds=min_seeds)
-                    rows.append(_claim_row("return", e, "none", metric, t, b, s))
+                    claim = RETURN_CLAIM_OF_METRIC.get(metric, "return")
+                    rows.append(_claim_row(claim, e, "none", metric, t, b, s))
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
 
 
@@ -453,9 +550,8 @@ def correct_claims(claims: pd.DataFrame, level: float = 0.05) -> pd.DataFrame:
     the rank tests' p-values adjusted by Holm's method (:func:`~paper_repro.analysis.stats.
     holm_adjust`); a raw decided verdict stands only if its adjusted p is below ``level``, else
     it is *suggestive* (:func:`~paper_repro.analysis.stats.corrected_verdict`). ``verdict``
-    keeps the raw verdict; ``verdict_text`` becomes the corrected one's."""
-    from paper_repro.analysis.stats import corrected_verdict, holm_adjust
-
+    keeps the raw verdict; ``verdict_text`` becomes the corrected one's. The equivalence tests
+    are corrected the same way, on their own (:func:`correct_families`)."""
     out = claims.copy()
     if out.empty:
         for c in CORRECTION_COLUMNS:
@@ -465,20 +561,50 @@ def correct_claims(claims: pd.DataFrame, level: float = 0.05) -> pd.DataFrame:
         claim_family(c, t, b, d)
         for c, t, b, d in out[["claim", "target", "baseline", "disturbance"]].to_numpy(dtype=str)
     ]
+    out = correct_families(out, level=level)
+    return out[[c for c in out.columns if c not in CORRECTION_COLUMNS] + CORRECTION_COLUMNS]
+
+
+def correct_families(
+    rows: pd.DataFrame, uncorrected: Sequence[str] = (), level: float = 0.05
+) -> pd.DataFrame:
+    """``rows`` (with a ``family`` column) with :data:`CORRECTION_COLUMNS` filled in: Holm within
+    each family, separately for the rank tests (``p_value`` -> ``p_holm``,
+    ``verdict_corrected``) and for the equivalence tests (``p_equiv`` -> ``p_equiv_holm``,
+    ``equivalence_corrected``); ``verdict_text`` follows the corrected verdict. Families named in
+    ``uncorrected`` (a single pre-registered primary test) keep their raw p-values.
+
+    At most one of a row's two null hypotheses is true (no effect, or an effect at least as
+    large as the margin), so each kind of conclusion keeps its own family-wise error at
+    ``level``: a false "holds / does not hold" and a false "equivalent" are each that rare."""
+    from paper_repro.analysis.stats import corrected_equivalence, corrected_verdict, holm_adjust
+
+    out = rows.copy()
     p = pd.to_numeric(out["p_value"], errors="coerce")
+    pe = pd.to_numeric(out.get("p_equiv", pd.Series(np.nan, index=out.index)), errors="coerce")
     out["p_holm"] = np.nan
+    out["p_equiv_holm"] = np.nan
     out["family_rows"] = 0
-    for _, idx in out.groupby("family", sort=False).groups.items():
-        out.loc[idx, "p_holm"] = holm_adjust(p.loc[idx].to_numpy(float))
+    for fam, idx in out.groupby("family", sort=False).groups.items():
+        keep = fam in uncorrected
+        out.loc[idx, "p_holm"] = p.loc[idx].to_numpy(float) if keep else holm_adjust(p.loc[idx])
+        out.loc[idx, "p_equiv_holm"] = (
+            pe.loc[idx].to_numpy(float) if keep else holm_adjust(pe.loc[idx])
+        )
         out.loc[idx, "family_rows"] = int(p.loc[idx].notna().sum())
     out["verdict_corrected"] = [
         corrected_verdict(v, q, level) for v, q in zip(out["verdict"], out["p_holm"], strict=True)
+    ]
+    equiv = out["equivalence"] if "equivalence" in out else pd.Series("no data", index=out.index)
+    out["equivalence_corrected"] = [
+        corrected_equivalence(str(v), q, level)
+        for v, q in zip(equiv, out["p_equiv_holm"], strict=True)
     ]
     n = np.minimum(out["n_target"].astype(int), out["n_baseline"].replace(0, 10**9).astype(int))
     out["verdict_text"] = [
         verdict_text(v, int(k)) for v, k in zip(out["verdict_corrected"], n, strict=True)
     ]
-    return out[[c for c in out.columns if c not in CORRECTION_COLUMNS] + CORRECTION_COLUMNS]
+    return out
 
 
 def family_table(claims: pd.DataFrame, per_row_null_rate: float = 0.05) -> pd.DataFrame:
@@ -539,10 +665,61 @@ def calibrate_verdict_rule(
     return pd.DataFrame(rows)
 
 
+def relative_populations(best: pd.DataFrame, metric: str = "final_ret") -> dict[str, np.ndarray]:
+    """Per task, every run's ``metric`` over its algorithm's mean on that task (algorithms
+    whose runs are all positive): the relative spread of real runs around 1, the population of
+    :func:`calibrate_equivalence`."""
+    out = {}
+    for env_id, g in best.groupby("env_id", sort=False):
+        v = pd.to_numeric(g[metric], errors="coerce")
+        ok = v.notna() & (v > 0)
+        positive = ok.groupby(g["algo"]).transform("all")
+        rel = (v / v.groupby(g["algo"]).transform("mean"))[positive].dropna()
+        if rel.size >= 2:
+            out[env_id] = rel.to_numpy(float)
+    return {e: out[e] for e in sorted_envs(out)}
+
+
+EQUIVALENCE_CALIBRATION_RATIOS = (1.0, 1.0 + MARGIN, 1.3)
+
+
+def calibrate_equivalence(
+    best: pd.DataFrame,
+    seeds: Sequence[int] = (5, 10),
+    ratios: Sequence[float] = EQUIVALENCE_CALIBRATION_RATIOS,
+    n_pairs: int = 200,
+    n_boot: int = 1000,
+    metric: str = "final_ret",
+    margin: float = MARGIN,
+) -> pd.DataFrame:
+    """How often the equivalence rule says "equivalent" for pairs with a known true ratio,
+    drawn from these runs' own relative spread (:func:`relative_populations`), per task and
+    seed count: ``ratio`` 1 (identical: the power), 1 + margin (the margin's edge: false
+    equivalence, at most 5 %), and beyond (should be ~0). Columns ``env, seeds, ratio,
+    equivalent, pairs``."""
+    from paper_repro.analysis.stats import null_equivalence_rates
+
+    rows = []
+    for env, pop in relative_populations(best, metric).items():
+        for n in seeds:
+            rates = null_equivalence_rates(
+                pop, n, ratios, margin, n_pairs=n_pairs, n_boot=n_boot, seed=n
+            )
+            rows += [
+                {"env": env, "seeds": n, "ratio": r, "equivalent": v, "pairs": n_pairs}
+                for r, v in rates.items()
+            ]
+    return pd.DataFrame(rows, columns=["env", "seeds", "ratio", "equivalent", "pairs"])
+
+
 # -- the pre-registered study at the paper's budget on Hopper (profiles/paper-hopper.toml) ----------
 PAPER_HOPPER_DISTURBANCES = ("mass", "mass-authors", "noise", "fgsm", "critic", "mad")
 # The paper's Table 1 on Hopper (mean, std, n) for the S6 rows.
-PAPER_HOPPER_NUMBERS = {"cppo": (3144.6, 158.4, 10), "ppo": (2726.0, 886.0, 10)}
+PAPER_HOPPER_NUMBERS = {
+    "cppo": (3144.6, 158.4, 10),
+    "ppo": (2726.0, 886.0, 10),
+    "trpo": (2391.4, 455.3, 10),
+}
 
 
 def paper_hopper_plan() -> list[tuple[str, str, str, str, str, bool]]:
@@ -580,6 +757,40 @@ def paper_hopper_plan() -> list[tuple[str, str, str, str, str, bool]]:
         ("S6 the paper's numbers", "cppo-code-bug", "ppo", "none", "best_ret_mean", True),
     ]
     return plan
+
+
+# Added after the study (issue: "from undecided to a bound"), so not part of its registered
+# plan: each family name says "exploratory", and they never change a registered family's rows.
+PAPER_HOPPER_EXPLORATORY = (
+    "E1 smoothed best-policy return (exploratory)",
+    "E2 the leads over ppo on final return (exploratory)",
+    "E3 who matches the paper's numbers (exploratory)",
+)
+
+
+def paper_hopper_exploratory_plan() -> list[tuple[str, str, str, str, str, bool]]:
+    """Rows added after the study, in :func:`paper_hopper_plan`'s form. E1: every registered
+    best-policy comparison between two cells again on the best 10-epoch mean return (the
+    maximum over single epochs favours unstable runs). E2: what the bug cell's and the
+    gamma-0.99 CPPO's final returns say against ``ppo``. E3: which other cells' best-policy
+    returns are as far from the paper's CPPO number as the bug cell's, and our TRPO against
+    the paper's."""
+    e1, e2, e3 = PAPER_HOPPER_EXPLORATORY
+    rows = [
+        (e1, t, b, d, "best_ret_smooth", True)
+        for fam, t, b, d, m, _ in paper_hopper_plan()
+        if m == "best_ret_mean" and not b.startswith("paper:") and fam != "primary"
+    ]
+    rows += [
+        (e2, "cppo-code-bug", "ppo", "none", "final_ret", True),
+        (e2, "cppo-code-gamma0.99", "ppo", "none", "final_ret", True),
+    ]
+    rows += [
+        (e3, t, "paper:cppo", "none", "best_ret_mean", True)
+        for t in ("cppo-code", "ppo-gamma0.999", "cppo-code-gamma0.99", "trpo", "ppo")
+    ]
+    rows += [(e3, "trpo", "paper:trpo", "none", "best_ret_mean", True)]
+    return rows
 
 
 def paper_hopper_cells() -> list[str]:
@@ -664,12 +875,13 @@ def paper_hopper_claims(
     planned comparison (:data:`CLAIM_COLUMNS`), with the plan's family in ``family`` and Holm's
     correction within each secondary family (``p_holm``, ``verdict_corrected``); the primary
     row is a single test, uncorrected. Planned rows whose runs are not there yet are left out,
-    so a partial grid gives the rows it can."""
-    from paper_repro.analysis.stats import corrected_verdict, holm_adjust
-
+    so a partial grid gives the rows it can. After them, the exploratory families of
+    :func:`paper_hopper_exploratory_plan`, corrected within themselves. Every row carries its
+    effect and equivalence (:data:`EFFECT_COLUMNS`): exploratory too, since the margins were
+    declared after the study."""
     env = "Hopper-v5"
     rows = []
-    for fam, t, b, d, metric, higher in paper_hopper_plan():
+    for fam, t, b, d, metric, higher in paper_hopper_plan() + paper_hopper_exploratory_plan():
         df = (
             best
             if d == "none"
@@ -696,24 +908,16 @@ def paper_hopper_claims(
         row["statement"] = PAPER_HOPPER_STATEMENTS.get(fam, row["statement"])
         rows.append({**row, "family": fam})
     out = pd.DataFrame(rows, columns=[*CLAIM_COLUMNS, "family"])
-    out["p_holm"] = np.nan
-    out["family_rows"] = 0
-    for fam, idx in out.groupby("family", sort=False).groups.items():
-        p = pd.to_numeric(out.loc[idx, "p_value"], errors="coerce").to_numpy(float)
-        out.loc[idx, "p_holm"] = p if fam == "primary" else holm_adjust(p)
-        out.loc[idx, "family_rows"] = int(np.isfinite(p).sum())
-    out["verdict_corrected"] = [
-        corrected_verdict(v, q) for v, q in zip(out["verdict"], out["p_holm"], strict=True)
-    ]
-    n = np.minimum(out["n_target"].astype(int), out["n_baseline"].replace(0, 10**9).astype(int))
-    out["verdict_text"] = [
-        verdict_text(v, int(k)) for v, k in zip(out["verdict_corrected"], n, strict=True)
-    ]
-    return out
+    return correct_families(out, uncorrected=("primary",))
 
 
 # The study's families whose every row the Results spell out in numbers, decided or not.
-PAPER_HOPPER_SPELLED_OUT = ("S5 what the bug does", "S6 the paper's numbers")
+PAPER_HOPPER_SPELLED_OUT = (
+    "S5 what the bug does",
+    "S6 the paper's numbers",
+    "E2 the leads over ppo on final return (exploratory)",
+    "E3 who matches the paper's numbers (exploratory)",
+)
 
 PAPER_HOPPER_STATEMENTS = {
     "primary": "at a matched discount (0.999), cppo-code's CVaR term gives a higher final return than PPO",
@@ -723,6 +927,11 @@ PAPER_HOPPER_STATEMENTS = {
     "S4 the discount": "the same algorithm at gamma 0.999 beats itself at gamma 0.99",
     "S5 what the bug does": "the whole-buffer bug (one env) makes cppo-code better: higher returns, smaller drops",
     "S6 the paper's numbers": "our runs give the paper's Hopper numbers (Table 1)",
+    PAPER_HOPPER_EXPLORATORY[
+        0
+    ]: "cppo-code learns a better policy, on a stable best-policy measure",
+    PAPER_HOPPER_EXPLORATORY[1]: "the bug cell and cppo-code at 0.99 beat ppo on final return",
+    PAPER_HOPPER_EXPLORATORY[2]: "other cells give the paper's Hopper numbers too (Table 1)",
 }
 
 
@@ -849,6 +1058,21 @@ def decided_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
     return out
 
 
+def equivalent_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
+    """``{family: ["<row label>: <effect> (90 % [lo, hi]) in +-<margin>", ...]}`` of the rows
+    that are equivalent after the family's correction, in plan order (every family listed)."""
+    out: dict[str, list[str]] = {}
+    for r in claims.itertuples():
+        rows = out.setdefault(r.family, [])
+        if getattr(r, "equivalence_corrected", "") == "equivalent":
+            label = row_label(r.target, r.baseline, r.disturbance, r.metric)
+            rows.append(
+                f"{label}: {r.effect:+.1%} (90 % [{r.effect_lo90:+.1%}, {r.effect_hi90:+.1%}]) "
+                f"in ±{r.margin:.0%}"
+            )
+    return out
+
+
 def family_numbers(claims: pd.DataFrame, family: str) -> list[str]:
     """The rows of one family in numbers, each "<comparison>, <measure>: <target> against
     <baseline> (P = .., p = ..; <verdict after the correction>)": the IQMs of the two groups
@@ -866,6 +1090,11 @@ def family_numbers(claims: pd.DataFrame, family: str) -> list[str]:
                 f"IQM {r.iqm_target:.0f} against {r.iqm_baseline:.0f}, P(better) = {r.poi:.2f}, "
                 f"p = {r.p_value:.2g}"
             )
+            if np.isfinite(getattr(r, "effect", math.nan)):
+                stats += (
+                    f", effect {r.effect:+.1%} (90 % [{r.effect_lo90:+.1%}, "
+                    f"{r.effect_hi90:+.1%}]: {r.equivalence_corrected})"
+                )
         out.append(f"{label}: {stats}; {r.verdict_corrected}")
     return out
 
@@ -959,6 +1188,29 @@ def claims_overview_markdown(overview: pd.DataFrame, title: str = "") -> str:
     return head + markdown_table(table)
 
 
+def effect_text(row: Any) -> str:
+    """A row's relative effect as text: "+2.5% [-3.1%, +8.0%] (ratio)"; "" without one."""
+    e = float(getattr(row, "effect", math.nan))
+    if not np.isfinite(e):
+        return ""
+    return (
+        f"{e:+.1%} [{float(row.effect_lo):+.1%}, {float(row.effect_hi):+.1%}] ({row.effect_kind})"
+    )
+
+
+def equivalence_text(row: Any) -> str:
+    """A row's equivalence as text: its 90 % interval, the margin and the verdict after the
+    family's correction (else the raw one): "[-1.2%, +6.3%] in +-10%: equivalent"."""
+    e = float(getattr(row, "effect", math.nan))
+    if not np.isfinite(e):
+        return ""
+    verdict = getattr(row, "equivalence_corrected", None) or row.equivalence
+    return (
+        f"[{float(row.effect_lo90):+.1%}, {float(row.effect_hi90):+.1%}] in "
+        f"±{float(row.margin):.0%}: {verdict}"
+    )
+
+
 def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
     """The verdict table as markdown: one line per claim row, intervals as '[lo, hi]'."""
 
@@ -997,6 +1249,8 @@ def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
                 "" if not np.isfinite(v) else f"{v:.3g}"
                 for v in pd.to_numeric(claims["p_value"], errors="coerce")
             ],
+            "effect [95% CI]": [effect_text(r) for r in claims.itertuples()],
+            "equivalence (90% CI in margin)": [equivalence_text(r) for r in claims.itertuples()],
             "verdict": claims["verdict_text"],
         }
     )
@@ -1021,6 +1275,7 @@ def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
 # -- the claims as figures: one figure per question ----------------------------------------------
 METRIC_NAMES = {
     "best_ret_mean": "best-policy return",
+    "best_ret_smooth": "best 10-epoch mean return",
     "final_ret": "final return",
     "ret_undisturbed": "undisturbed return",
     "ret_disturbed": "disturbed return",
@@ -1030,7 +1285,11 @@ METRIC_NAMES = {
 }
 # section -> (title, the claims it shows, the column whose values make its panels)
 CLAIM_FIGURES: dict[str, tuple[str, tuple[str, ...], str]] = {
-    "return": ("Sec. 5.2: does CPPO learn a better policy?", ("return",), "metric"),
+    "return": (
+        "Sec. 5.2: does CPPO learn a better policy?",
+        ("return", "return_smoothed"),
+        "metric",
+    ),
     "robustness": (
         "Secs. 5.3-5.4, App. C: is CPPO more robust than PPO?",
         ROBUSTNESS_DISTURBANCES,
@@ -1044,14 +1303,34 @@ CLAIM_FIGURES: dict[str, tuple[str, tuple[str, ...], str]] = {
 }
 
 
+# What a figure of P(better) shows of the effect beside it (:func:`figure_effect_columns`).
+FIGURE_EFFECT_COLUMNS = [
+    "effect", "effect_lo", "effect_hi", "effect_lo90", "effect_hi90", "margin", "equivalence",
+]  # fmt: skip
+
+
+def figure_effect_columns(rows: pd.DataFrame) -> dict[str, Any]:
+    """The :data:`FIGURE_EFFECT_COLUMNS` of claim rows, for a figure's cells: the relative
+    effect with its intervals, the margin, and the equivalence after the family's correction
+    (``equivalence_corrected``, else the raw one; "no data" for rows without an effect)."""
+    eq = "equivalence_corrected" if "equivalence_corrected" in rows else "equivalence"
+    out: dict[str, Any] = {
+        c: (rows[c] if c in rows else np.nan) for c in FIGURE_EFFECT_COLUMNS[:-1]
+    }
+    out["equivalence"] = rows[eq] if eq in rows else "no data"
+    return out
+
+
 def claim_figure_cells(claims: pd.DataFrame, section: str) -> pd.DataFrame:
     """The cells of one claims figure (:data:`CLAIM_FIGURES`): columns ``panel`` (a metric, or
     for low VFR the VFR estimate or the disturbance's drop), ``row`` (a label unique within
     its panel: "target vs baseline", with the disturbance where the panel holds several),
-    ``col`` (the task, or "all"), ``poi``, ``poi_lo``, ``poi_hi``, ``verdict``, ``emphasis``."""
+    ``col`` (the task, or "all"), ``poi``, ``poi_lo``, ``poi_hi``, ``verdict``, ``emphasis``,
+    and the effect's :data:`FIGURE_EFFECT_COLUMNS`."""
     _, kinds, _ = CLAIM_FIGURES[section]
     sub = claims[claims["claim"].isin(kinds)]
     cols = ["panel", "row", "col", "poi", "poi_lo", "poi_hi", "verdict", "emphasis"]
+    cols += FIGURE_EFFECT_COLUMNS
     if sub.empty:
         return pd.DataFrame(columns=cols)
     pair = sub["target"] + " vs " + sub["baseline"]
@@ -1076,6 +1355,7 @@ def claim_figure_cells(claims: pd.DataFrame, section: str) -> pd.DataFrame:
             "poi_hi": sub["poi_hi"],
             "verdict": sub["verdict_corrected"] if "verdict_corrected" in sub else sub["verdict"],
             "emphasis": sub["paper_emphasis"].astype(bool),
+            **figure_effect_columns(sub),
         }
     )
     dup = out.duplicated(["panel", "row", "col"])

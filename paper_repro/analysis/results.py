@@ -54,6 +54,9 @@ MASS_DISTURBANCES = ("mass", "mass-authors")  # levels are mass scales k (ours; 
 FINAL_FRACTION = 0.1
 
 
+SMOOTH_EPOCHS = 10  # best_ret_smooth: the best mean over this many consecutive epochs
+
+
 def env_family(env_id: str) -> str:
     """'Hopper-v5' -> 'Hopper' (as :func:`paper_repro.config.env_family`)."""
     from paper_repro.config import env_family as _fam
@@ -391,6 +394,19 @@ def final_return(ret: pd.Series, final_fraction: float = FINAL_FRACTION) -> floa
     return float(ret.tail(max(1, math.ceil(final_fraction * len(ret)))).mean())
 
 
+def best_smoothed_return(ret: pd.Series, window: int = SMOOTH_EPOCHS) -> float:
+    """The largest mean of ``window`` consecutive epoch returns (NaN epochs skipped; the mean
+    of every epoch for a run shorter than ``window``; NaN without epochs).
+
+    The paper's best-policy return is the largest single epoch's mean of about 4 episodes: a
+    maximum of hundreds of noisy values, which favours runs whose returns swing. Averaging 10
+    epochs first (about 40 episodes) keeps "the best the run reached" without that bias."""
+    v = pd.to_numeric(ret, errors="coerce").dropna()
+    if v.empty:
+        return math.nan
+    return float(v.rolling(min(int(window), len(v))).mean().max())
+
+
 def load_best(
     results: str | os.PathLike,
     envs: Sequence[str] | None = None,
@@ -399,10 +415,12 @@ def load_best(
 ) -> pd.DataFrame:
     """Per finished run: its best-policy return and its final return.
 
-    Columns ``algo, env_id, seed, run_dir, best_ret_mean, best_epoch, final_ret, epochs,
-    total_steps``. ``best_ret_mean`` is ``done.json``'s (the maximum over epochs of the epoch's
-    training-batch mean return, SpinningUp's best-policy metric, the paper's Table 1 quantity);
-    ``best_epoch`` is the first epoch attaining it in ``progress.csv``; ``final_ret`` is the mean
+    Columns ``algo, env_id, seed, run_dir, best_ret_mean, best_epoch, best_ret_smooth,
+    final_ret, epochs, total_steps``. ``best_ret_mean`` is ``done.json``'s (the maximum over
+    epochs of the epoch's training-batch mean return, SpinningUp's best-policy metric, the
+    paper's Table 1 quantity); ``best_epoch`` is the first epoch attaining it in
+    ``progress.csv``; ``best_ret_smooth`` the best 10-epoch running mean of the same returns
+    (:func:`best_smoothed_return`: the stable measure); ``final_ret`` is the mean
     ``ret_mean`` over the last ``max(1, ceil(final_fraction * epochs))`` epochs (NaN epochs
     skipped). Unfinished runs are left out.
     """
@@ -427,6 +445,7 @@ def load_best(
                 "run_dir": r.run_dir,
                 "best_ret_mean": r.best_ret_mean,
                 "best_epoch": best_epoch,
+                "best_ret_smooth": best_smoothed_return(ret),
                 "final_ret": final_return(ret, final_fraction),
                 "epochs": len(prog),
                 "total_steps": int(prog["total_steps"].max()) if len(prog) else 0,
@@ -439,6 +458,7 @@ def load_best(
         "run_dir",
         "best_ret_mean",
         "best_epoch",
+        "best_ret_smooth",
         "final_ret",
         "epochs",
         "total_steps",

@@ -26,6 +26,20 @@ tests and the verdict rule. Nothing here knows about runs or claims: arrays in, 
   possible (the exact test cannot go below p = 1/3 and 1/10); rows that pool several tasks or
   algorithms can be decided with fewer seeds each. One-sample claims (the drop is positive) use
   the interval of the IQM against 0 and the Wilcoxon signed-rank test (:func:`wilcoxon_p`).
+* **Effect size** (:func:`effect_interval`): how large the difference is, not only which side
+  is better. The *relative effect* of target X against baseline Y on a task is the ratio of
+  their IQMs minus 1 (``kind="ratio"``, for positive measures), or the difference of their IQMs
+  divided by a reference scale of the baseline (``kind="difference"``, for measures that can be
+  0 or negative, such as a drop: the scale is then the baseline's undisturbed return); over
+  several tasks, the geometric mean of the ratios (minus 1), or the mean of the relative
+  differences. Its 95 % and 90 % intervals come from the same stratified bootstrap as P(better).
+* **Equivalence** (:func:`equivalence_verdict`): two one-sided tests (TOST) against a margin
+  +-m of the relative effect. "equivalent" when the 90 % interval lies inside (-m, m) AND both
+  one-sided rank tests of the shifted samples reject at 5 % (:func:`equivalence_p`: Y scaled by
+  1 - m and 1 + m, or shifted by -+ m x the scale; the larger of the two p-values), with at least
+  :data:`MIN_SEEDS` runs per group: the same "interval and rank test agree" rule as the verdict.
+  An undecided row is not a null result; an equivalent one is: the data rule out an effect as
+  large as the margin.
 
 These are our own implementations, checked against rliable (Agarwal et al., 2021), the field's
 reference, in ``tests/test_stats_vs_rliable.py``: identical point estimates, intervals within
@@ -124,12 +138,23 @@ def stratified_bootstrap(
     if n_boot < 1:
         raise ValueError(f"n_boot must be >= 1; got {n_boot}")
     strata = [np.asarray(s, dtype=float) for s in strata]
+    point, reps = bootstrap_replicates(strata, statistic, n_boot, seed)
+    lo, hi = np.quantile(reps, [(1 - ci) / 2, (1 + ci) / 2])
+    return Interval(point, float(lo), float(hi), tuple(int(s.size) for s in strata))
+
+
+def bootstrap_replicates(
+    strata: Sequence[np.ndarray],
+    statistic: Callable[[list[np.ndarray]], np.ndarray],
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> tuple[float, np.ndarray]:
+    """The statistic of the data and its ``n_boot`` stratified bootstrap replicates (shape
+    ``(n_boot,)``), as :func:`stratified_bootstrap` draws them (the same random numbers)."""
     rng = np.random.default_rng(seed)
     point = float(np.asarray(statistic([s[None, :] for s in strata])).reshape(-1)[0])
     boot = [s[rng.integers(0, s.size, size=(n_boot, s.size))] for s in strata]
-    reps = np.asarray(statistic(boot), dtype=float).reshape(-1)
-    lo, hi = np.quantile(reps, [(1 - ci) / 2, (1 + ci) / 2])
-    return Interval(point, float(lo), float(hi), tuple(int(s.size) for s in strata))
+    return point, np.asarray(statistic(boot), dtype=float).reshape(-1)
 
 
 def iqm_ci(
@@ -196,19 +221,29 @@ def probability_of_improvement_ci(
 EXACT_SPLITS = 200_000  # enumerate every split of the pooled runs up to this many
 
 
-def mann_whitney_p(x: ArrayLike, y: ArrayLike) -> float:
-    """Two-sided Mann-Whitney U p-value of x against y; 1 if every value is equal, NaN if a
-    sample is empty.
+ALTERNATIVES = ("two-sided", "greater", "less")
+
+
+def _check_alternative(alternative: str) -> None:
+    if alternative not in ALTERNATIVES:
+        raise ValueError(f"alternative must be one of {ALTERNATIVES}; got {alternative!r}")
+
+
+def mann_whitney_p(x: ArrayLike, y: ArrayLike, alternative: str = "two-sided") -> float:
+    """Mann-Whitney U p-value of x against y (``alternative``: "two-sided", or "greater" / "less"
+    for x stochastically larger / smaller than y); 1 if every value is equal, NaN if a sample is
+    empty.
 
     Without ties, scipy's exact distribution (scipy's own default switches to the normal
     approximation from 8 runs per group, which at 10 vs 10 gives 1.8e-4 where the exact p is
-    1.1e-5: too coarse for a multiple-testing correction). With ties, the exact permutation p-value over every split of the pooled values (ties
-    counted 1/2 in U) while there are at most :data:`EXACT_SPLITS` splits: the normal
-    approximation scipy falls back to can be far off at a few seeds ([3, 3, 3] vs [3, 4, 3]:
-    0.505 against the exact 1).
+    1.1e-5: too coarse for a multiple-testing correction). With ties, the exact permutation
+    p-value over every split of the pooled values (ties counted 1/2 in U) while there are at
+    most :data:`EXACT_SPLITS` splits: the normal approximation scipy falls back to can be far off
+    at a few seeds ([3, 3, 3] vs [3, 4, 3]: 0.505 against the exact 1).
     """
     from scipy import stats
 
+    _check_alternative(alternative)
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     if x.size == 0 or y.size == 0:
         return math.nan
@@ -217,15 +252,15 @@ def mann_whitney_p(x: ArrayLike, y: ArrayLike) -> float:
         return 1.0
     if np.unique(pool).size == pool.size:  # no ties: the exact distribution of U
         method = "exact" if pool.size <= 200 else "asymptotic"
-        return float(stats.mannwhitneyu(x, y, alternative="two-sided", method=method).pvalue)
+        return float(stats.mannwhitneyu(x, y, alternative=alternative, method=method).pvalue)
     if math.comb(pool.size, x.size) <= EXACT_SPLITS:
-        return _exact_tied_u_p(pool, x.size)
-    return float(stats.mannwhitneyu(x, y, alternative="two-sided").pvalue)
+        return _exact_tied_u_p(pool, x.size, alternative)
+    return float(stats.mannwhitneyu(x, y, alternative=alternative).pvalue)
 
 
-def _exact_tied_u_p(pool: np.ndarray, n_x: int) -> float:
+def _exact_tied_u_p(pool: np.ndarray, n_x: int, alternative: str = "two-sided") -> float:
     """P(|U* - n m / 2| >= |U - n m / 2|) over every assignment of n_x of the pooled values
-    to x (the first n_x are the observed x)."""
+    to x (the first n_x are the observed x); one-sided: P(U* >= U) or P(U* <= U)."""
     from itertools import combinations
 
     n = pool.size
@@ -235,32 +270,47 @@ def _exact_tied_u_p(pool: np.ndarray, n_x: int) -> float:
     s = _poi_matrix(pool, pool)  # S(a, b) for every pair of pooled values
     # U of a split = sum over its x-values a and its y-values b of S(a, b).
     u = np.einsum("ki,ij,kj->k", mask.astype(float), s, (~mask).astype(float))
+    if alternative == "greater":  # combinations() starts with the observed split (0..n_x-1)
+        return float(np.mean(u >= u[0] - 1e-9))
+    if alternative == "less":
+        return float(np.mean(u <= u[0] + 1e-9))
     center = n_x * (n - n_x) / 2.0
-    obs = abs(u[0] - center)  # combinations() starts with the observed split (0..n_x-1)
+    obs = abs(u[0] - center)
     return float(np.mean(np.abs(u - center) >= obs - 1e-9))
 
 
 def stratified_permutation_p(
-    x: Mapping[Any, ArrayLike], y: Mapping[Any, ArrayLike], n_perm: int = N_PERM, seed: int = 0
+    x: Mapping[Any, ArrayLike],
+    y: Mapping[Any, ArrayLike],
+    n_perm: int = N_PERM,
+    seed: int = 0,
+    alternative: str = "two-sided",
 ) -> float:
-    """Two-sided permutation p-value of the mean-over-tasks probability of improvement.
+    """Permutation p-value of the mean-over-tasks probability of improvement.
 
     Under the null hypothesis the two algorithms' runs of a task are exchangeable: the labels
     are permuted within each task, ``n_perm`` times, and p = (1 + #{|P* - 1/2| >= |P - 1/2|}) /
     (1 + n_perm) (the rank test behind the all-tasks rows; with one task it approximates
-    :func:`mann_whitney_p`).
+    :func:`mann_whitney_p`). One-sided ("greater" / "less"): #{P* >= P} or #{P* <= P}.
     """
+    _check_alternative(alternative)
     xs, ys = _paired_strata(x, y)
     rng = np.random.default_rng(seed)
-    obs = abs(np.mean([_poi_matrix(a, b).mean() for a, b in zip(xs, ys, strict=True)]) - 0.5)
+    obs = float(np.mean([_poi_matrix(a, b).mean() for a, b in zip(xs, ys, strict=True)]))
     perm = np.zeros(n_perm)
     for a, b in zip(xs, ys, strict=True):
         pool = np.concatenate([a, b])
         idx = np.argsort(rng.random((n_perm, pool.size)), axis=1)
         shuffled = pool[idx]
         perm += _poi_matrix(shuffled[:, : a.size], shuffled[:, a.size :]).mean(axis=(1, 2))
-    perm = np.abs(perm / len(xs) - 0.5)
-    return float((1 + np.sum(perm >= obs - 1e-12)) / (1 + n_perm))
+    perm = perm / len(xs)
+    if alternative == "greater":
+        hits = np.sum(perm >= obs - 1e-12)
+    elif alternative == "less":
+        hits = np.sum(perm <= obs + 1e-12)
+    else:
+        hits = np.sum(np.abs(perm - 0.5) >= abs(obs - 0.5) - 1e-12)
+    return float((1 + hits) / (1 + n_perm))
 
 
 def wilcoxon_p(d: ArrayLike) -> float:
@@ -312,6 +362,203 @@ def verdict_text(v: str, n_min: int) -> str:
     return f"undecided at {n_min} seed{'s' if n_min != 1 else ''}" if v == "undecided" else v
 
 
+# -- how large: effect sizes and equivalence ---------------------------------------------------
+EFFECT_KINDS = ("ratio", "difference")
+
+MARGIN = 0.10  # the default smallest relative effect of interest (+-10 % of the baseline)
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A relative effect (module notes) with its 95 % (``lo``, ``hi``) and 90 % (``lo90``,
+    ``hi90``) stratified-bootstrap intervals; ``kind`` is "ratio" or "difference"."""
+
+    kind: str
+    point: float
+    lo: float
+    hi: float
+    lo90: float
+    hi90: float
+    sizes: tuple[int, ...]
+
+    @property
+    def n_min(self) -> int:
+        return min(self.sizes) if self.sizes else 0
+
+
+def _references(ys: list[np.ndarray], kind: str, scale: Any) -> np.ndarray:
+    """The per-task reference of a difference: ``scale`` (a number, a list or {task: number}
+    in the order of the tasks), or the |IQM| of the baseline's runs."""
+    if kind == "ratio":
+        return np.ones(len(ys))
+    if scale is None:
+        ref = np.array([abs(float(iqm(y))) for y in ys])
+    elif isinstance(scale, Mapping):
+        ref = np.array([float(v) for v in scale.values()])
+    else:
+        ref = np.asarray(scale, dtype=float).reshape(-1)
+    if ref.size != len(ys):
+        raise ValueError(f"scale has {ref.size} values for {len(ys)} tasks")
+    if not (np.isfinite(ref).all() and (ref > 0).all()):
+        raise ValueError(f"the reference scale of a difference must be positive; got {ref}")
+    return ref
+
+
+def effect_interval(
+    x: ArrayLike | Mapping[Any, ArrayLike],
+    y: ArrayLike | Mapping[Any, ArrayLike],
+    kind: str = "ratio",
+    scale: Any = None,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> Effect:
+    """The relative effect of X against Y with 95 % and 90 % intervals (module notes).
+
+    ``kind="ratio"``: IQM(x) / IQM(y) - 1 per task (every value of both must be positive);
+    over several tasks, the geometric mean of the ratios, minus 1. ``kind="difference"``:
+    (IQM(x) - IQM(y)) / scale per task, ``scale`` the reference of each task (default: |IQM(y)|
+    of the data, held fixed); over several tasks, the mean. X's and Y's runs are resampled
+    independently within each task, ``n_boot`` times (seed ``seed``), as for P(better).
+    """
+    if kind not in EFFECT_KINDS:
+        raise ValueError(f"kind must be one of {EFFECT_KINDS}; got {kind!r}")
+    xs, ys = _paired_strata(x, y)
+    m = len(xs)
+    if kind == "ratio" and any((a <= 0).any() for a in (*xs, *ys)):
+        raise ValueError("a ratio of IQMs needs positive values; use kind='difference'")
+    ref = _references(ys, kind, scale)
+
+    def stat(parts: list[np.ndarray]) -> np.ndarray:
+        ix = [iqm(parts[i], axis=1) for i in range(m)]
+        iy = [iqm(parts[m + i], axis=1) for i in range(m)]
+        if kind == "ratio":
+            return np.exp(np.mean([np.log(a / b) for a, b in zip(ix, iy, strict=True)], axis=0)) - 1
+        return np.mean([(a - b) / r for a, b, r in zip(ix, iy, ref, strict=True)], axis=0)
+
+    point, reps = bootstrap_replicates([*xs, *ys], stat, n_boot, seed)
+    lo, lo90, hi90, hi = (float(q) for q in np.quantile(reps, [0.025, 0.05, 0.95, 0.975]))
+    return Effect(kind, point, lo, hi, lo90, hi90, tuple(int(a.size) for a in (*xs, *ys)))
+
+
+def equivalence_p(
+    x: ArrayLike | Mapping[Any, ArrayLike],
+    y: ArrayLike | Mapping[Any, ArrayLike],
+    margin: float = MARGIN,
+    kind: str = "ratio",
+    scale: Any = None,
+    n_perm: int = N_PERM,
+    seed: int = 0,
+) -> float:
+    """The p-value of two one-sided rank tests (TOST) of "the effect lies inside +-margin".
+
+    Lower test: X against Y moved to the margin's lower edge (``(1 - margin) * y`` for a ratio,
+    ``y - margin * scale`` for a difference), H1 "X is larger"; upper test: against the upper
+    edge, H1 "X is smaller". Each is exact Mann-Whitney on one task and the permutation test
+    within tasks on several (:func:`stratified_permutation_p`). Returns the larger p (both must
+    reject); NaN when a group is empty.
+    """
+    if not 0 < margin < 1:
+        raise ValueError(f"margin must be in (0, 1); got {margin}")
+    if kind not in EFFECT_KINDS:
+        raise ValueError(f"kind must be one of {EFFECT_KINDS}; got {kind!r}")
+    xs, ys = _paired_strata(x, y)
+    ref = _references(ys, kind, scale)
+
+    def edge(sign: float) -> list[np.ndarray]:
+        if kind == "ratio":
+            return [(1 + sign * margin) * b for b in ys]
+        return [b + sign * margin * r for b, r in zip(ys, ref, strict=True)]
+
+    ps = []
+    for sign, alternative in ((-1.0, "greater"), (1.0, "less")):
+        ye = edge(sign)
+        if len(xs) == 1:
+            ps.append(mann_whitney_p(xs[0], ye[0], alternative))
+        else:
+            keys = range(len(xs))
+            ps.append(
+                stratified_permutation_p(
+                    dict(zip(keys, xs, strict=True)), dict(zip(keys, ye, strict=True)),
+                    n_perm=n_perm, seed=seed, alternative=alternative,
+                )
+            )  # fmt: skip
+    return float(max(ps))
+
+
+def equivalence_verdict(
+    lo90: float,
+    hi90: float,
+    n_min: int,
+    margin: float = MARGIN,
+    min_seeds: int = MIN_SEEDS,
+    p_value: float | None = None,
+    level: float = LEVEL,
+) -> str:
+    """'equivalent' / 'not shown' / 'no data': equivalent when the 90 % interval of the relative
+    effect lies strictly inside (-margin, margin), the TOST p-value (:func:`equivalence_p`, when
+    given) is below ``level`` and the smallest group has at least ``min_seeds`` runs."""
+    if n_min <= 0 or not (np.isfinite(lo90) and np.isfinite(hi90)):
+        return "no data"
+    if lo90 > hi90:
+        raise ValueError(f"interval lower end {lo90} is above its upper end {hi90}")
+    if n_min < min_seeds:
+        return "not shown"
+    if p_value is not None and not (np.isfinite(p_value) and p_value < level):
+        return "not shown"
+    return "equivalent" if (-margin < lo90 and hi90 < margin) else "not shown"
+
+
+# -- an ordered alternative: a trend over dose levels -------------------------------------------
+def jonckheere_terpstra(groups: Sequence[ArrayLike]) -> float:
+    """The Jonckheere-Terpstra statistic of groups in their order: J = sum over pairs of groups
+    i < j of #{(a in i, b in j): b > a} (+ 1/2 per tie). Large J: values rise with the order."""
+    gs = [np.asarray(g, dtype=float).reshape(-1) for g in groups]
+    return float(
+        sum(_poi_matrix(gs[j], gs[i]).sum() for i in range(len(gs)) for j in range(i + 1, len(gs)))
+    )
+
+
+def jonckheere_terpstra_p(
+    groups: Sequence[ArrayLike], n_perm: int = N_PERM, seed: int = 0, alternative: str = "two-sided"
+) -> float:
+    """Permutation p-value of the Jonckheere-Terpstra trend test (:func:`jonckheere_terpstra`).
+
+    Under the null hypothesis every run is exchangeable across the ordered groups (no effect of
+    the level): the group labels are permuted ``n_perm`` times, keeping the group sizes, and
+    p = (1 + #{as extreme}) / (1 + n_perm). "greater": values rise with the order; "less":
+    they fall; "two-sided": |J - E J| at least as large as observed, E J = sum_{i<j} n_i n_j / 2.
+    Exact for ties (they count 1/2, as in the statistic).
+    """
+    _check_alternative(alternative)
+    gs = [np.asarray(g, dtype=float).reshape(-1) for g in groups]
+    if len(gs) < 2 or any(g.size == 0 for g in gs):
+        raise ValueError("the trend test needs at least two non-empty groups")
+    if any(not np.isfinite(g).all() for g in gs):
+        raise ValueError("the trend test's values contain NaN or inf")
+    pool = np.concatenate(gs)
+    sizes = [g.size for g in gs]
+    label = np.repeat(np.arange(len(gs)), sizes)
+    s = _poi_matrix(pool, pool).T  # s[a, b] = S(pool[b] > pool[a])
+    rng = np.random.default_rng(seed)
+    perms = np.argsort(rng.random((n_perm, pool.size)), axis=1)
+    labels = label[perms]  # (n_perm, N): the group of each pooled value in each permutation
+    below = np.zeros((n_perm, pool.size))
+    stat = np.zeros(n_perm)
+    for k in range(len(gs)):
+        mine = (labels == k).astype(float)
+        stat += np.einsum("pa,ab,pb->p", below, s, mine)  # pairs (earlier group, group k)
+        below += mine
+    obs = jonckheere_terpstra(gs)
+    centre = sum(sizes[i] * sizes[j] for i in range(len(gs)) for j in range(i + 1, len(gs))) / 2
+    if alternative == "greater":
+        hits = np.sum(stat >= obs - 1e-9)
+    elif alternative == "less":
+        hits = np.sum(stat <= obs + 1e-9)
+    else:
+        hits = np.sum(np.abs(stat - centre) >= abs(obs - centre) - 1e-9)
+    return float((1 + hits) / (1 + n_perm))
+
+
 # -- many questions at once -------------------------------------------------------------------
 # A family is a set of verdict rows that answer one question together (for the claims: one
 # claim x one comparison, over tasks, metrics and disturbances, with its pooled row; see
@@ -351,6 +598,54 @@ def corrected_verdict(raw: str, p_adjusted: float, level: float = LEVEL) -> str:
     if raw in SUGGESTIVE:
         return raw if (np.isfinite(p_adjusted) and p_adjusted < level) else SUGGESTIVE[raw]
     return raw
+
+
+SUGGESTIVE_EQUIVALENT = "suggestive: equivalent"
+
+
+def corrected_equivalence(raw: str, p_adjusted: float, level: float = LEVEL) -> str:
+    """An 'equivalent' row after its family's correction of the TOST p-values: it stands if
+    the adjusted p is below ``level``, else it is only suggestive; others pass through."""
+    if raw == "equivalent":
+        return raw if (np.isfinite(p_adjusted) and p_adjusted < level) else SUGGESTIVE_EQUIVALENT
+    return raw
+
+
+def null_equivalence_rates(
+    population: ArrayLike,
+    n: int,
+    ratios: Sequence[float] = (1.0, 1.0 + MARGIN, 1.3),
+    margin: float = MARGIN,
+    n_pairs: int = 200,
+    n_boot: int = 1000,
+    seed: int = 0,
+    jitter: float = 0.1,
+) -> dict[float, float]:
+    """How often :func:`equivalence_verdict` says "equivalent" when the truth is known.
+
+    For each true ratio r in ``ratios``, ``n_pairs`` pairs of ``n`` runs: Y drawn from
+    ``population`` (positive values, e.g. one algorithm's final returns on one task) by the
+    smoothed bootstrap of :func:`null_verdict_rates`, X the same way times r. At r = 1 the
+    share is the test's power; at r = 1 + margin (the margin's edge) it is the false-equivalence
+    rate, which the two one-sided tests keep at or below 5 %; beyond the margin it should be ~0.
+    Returns {r: share of pairs called equivalent}.
+    """
+    pop = np.asarray(population, dtype=float).reshape(-1)
+    if pop.size < 2 or (pop <= 0).any():
+        raise ValueError("the population needs at least 2 positive values")
+    rng = np.random.default_rng(seed)
+    sd = float(pop.std()) or 1.0
+    out = {}
+    for r in ratios:
+        hits = 0
+        for _ in range(n_pairs):
+            y = np.abs(rng.choice(pop, n) + rng.normal(0.0, jitter * sd, n))
+            x = r * np.abs(rng.choice(pop, n) + rng.normal(0.0, jitter * sd, n))
+            e = effect_interval(x, y, "ratio", n_boot=n_boot, seed=int(rng.integers(2**31)))
+            p = equivalence_p(x, y, margin, "ratio")
+            hits += equivalence_verdict(e.lo90, e.hi90, n, margin, p_value=p) == "equivalent"
+        out[float(r)] = hits / n_pairs
+    return out
 
 
 def null_verdict_rates(

@@ -1,0 +1,238 @@
+"""Effect sizes, the equivalence verdict (two one-sided tests) and the smoothed best-policy
+return: against hand computations, brute-force enumeration and simulations with a known truth."""
+
+import itertools
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from paper_repro.analysis import claims as C
+from paper_repro.analysis import results as R
+from paper_repro.analysis import stats as S
+
+
+def brute_force_one_sided_u_p(x, y, alternative: str) -> float:
+    """P(U* >= U) ("greater") or P(U* <= U) ("less") over every choice of which n of the
+    pooled values are x, U = #{x_i > y_j} + #{x_i = y_j} / 2."""
+    z = np.concatenate([np.asarray(x, float), np.asarray(y, float)])
+    n, total = len(x), z.size
+    wins = (z[:, None] > z[None, :]) + 0.5 * (z[:, None] == z[None, :])
+
+    def u(chosen) -> float:
+        rest = [j for j in range(total) if j not in chosen]
+        return float(wins[np.ix_(list(chosen), rest)].sum())
+
+    observed = u(range(n))
+    us = np.array([u(c) for c in itertools.combinations(range(total), n)])
+    if alternative == "greater":
+        return float(np.mean(us >= observed - 1e-9))
+    return float(np.mean(us <= observed + 1e-9))
+
+
+def test_one_sided_mann_whitney_is_the_exact_one_sided_p():
+    # By hand: x = [3, 4] above y = [1, 2]: U = 4, the largest of the 6 splits: P(U* >= 4) = 1/6.
+    assert S.mann_whitney_p([3, 4], [1, 2], "greater") == pytest.approx(1 / 6)
+    assert S.mann_whitney_p([3, 4], [1, 2], "less") == pytest.approx(1.0)
+    rng = np.random.default_rng(11)
+    for case in range(40):
+        n, m = int(rng.integers(1, 6)), int(rng.integers(1, 6))
+        x, y = rng.normal(0.5, 1.0, n), rng.normal(size=m)
+        if case % 2:  # ties: the exact permutation path
+            x, y = np.round(x), np.round(y)
+        if np.unique(np.concatenate([x, y])).size == 1:
+            continue
+        for alt in ("greater", "less"):
+            assert S.mann_whitney_p(x, y, alt) == pytest.approx(
+                brute_force_one_sided_u_p(x, y, alt), rel=1e-9
+            ), (x, y, alt)
+    with pytest.raises(ValueError, match="alternative must be one of"):
+        S.mann_whitney_p([1], [2], "bigger")
+
+
+def test_one_sided_permutation_within_tasks_matches_mann_whitney_on_one_task():
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(0.7, 1, 6), rng.normal(0, 1, 6)
+    for alt in ("greater", "less"):
+        perm = S.stratified_permutation_p({"a": x}, {"a": y}, n_perm=20000, alternative=alt)
+        assert perm == pytest.approx(S.mann_whitney_p(x, y, alt), abs=0.015)
+    # The two one-sided p-values cover the permutation distribution once, the observed value
+    # twice: they sum to a little over 1, and x above y makes "greater" the small one.
+    g = S.stratified_permutation_p({"a": x, "b": x}, {"a": y, "b": y}, alternative="greater")
+    lt = S.stratified_permutation_p({"a": x, "b": x}, {"a": y, "b": y}, alternative="less")
+    assert g < 0.1 < 0.9 < lt and 1.0 <= g + lt <= 1.1
+
+
+def test_effect_point_estimates_by_hand():
+    x, y = np.array([110.0, 120.0, 130.0]), np.array([100.0, 100.0, 100.0])
+    # IQM of 3 values is their mean (floor(3/4) = 0 trimmed): 120 / 100 - 1 = 0.2.
+    e = S.effect_interval(x, y, "ratio", n_boot=500)
+    assert e.point == pytest.approx(0.2) and e.kind == "ratio"
+    assert e.lo <= e.lo90 <= e.point <= e.hi90 <= e.hi
+    # Two tasks: the geometric mean of the ratios 1.2 and 0.8, minus 1.
+    e2 = S.effect_interval({"a": x, "b": y * 0.8}, {"a": y, "b": y}, "ratio", n_boot=200)
+    assert e2.point == pytest.approx(math.sqrt(1.2 * 0.8) - 1)
+    # A difference over a given scale: (120 - 100) / 400; by default over |IQM(y)| = 100.
+    assert S.effect_interval(x, y, "difference", scale=400.0, n_boot=100).point == pytest.approx(
+        0.05
+    )
+    assert S.effect_interval(x, y, "difference", n_boot=100).point == pytest.approx(0.2)
+    # Over tasks: the mean of the relative differences 20/100 and -20/50.
+    d = S.effect_interval(
+        {"a": x, "b": y * 0.3}, {"a": y, "b": y * 0.5}, "difference", {"a": 100, "b": 50}, 100
+    )
+    assert d.point == pytest.approx((0.2 - 0.4) / 2)
+    with pytest.raises(ValueError, match="needs positive values"):
+        S.effect_interval([1.0, -1.0], [1.0, 2.0], "ratio")
+    with pytest.raises(ValueError, match="must be positive"):
+        S.effect_interval([1.0, 2.0], [0.0, 0.0], "difference")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        S.effect_interval([1.0], [1.0], "log")
+
+
+def test_the_effect_interval_covers_the_truth_at_about_its_level():
+    rng = np.random.default_rng(8)
+    covered = 0
+    for _ in range(150):
+        x, y = rng.normal(1100, 80, 20), rng.normal(1000, 80, 20)
+        e = S.effect_interval(x, y, "ratio", n_boot=1000, seed=int(rng.integers(1 << 30)))
+        covered += e.lo <= 0.1 <= e.hi
+    assert 0.86 <= covered / 150 <= 1.0  # 95 % nominal; the percentile bootstrap runs a bit low
+
+
+def test_equivalence_p_and_verdict_by_hand():
+    y = np.arange(100.0, 110.0)
+    # x = y: against 0.9 y every x is larger (U = 100 of 100, p = 1/C(20, 10)), against 1.1 y
+    # every x is smaller (the same p): TOST p = 1 / 184756.
+    assert S.equivalence_p(y, y, 0.1, "ratio") == pytest.approx(1 / math.comb(20, 10))
+    assert S.equivalence_p(2 * y, y, 0.1, "ratio") == pytest.approx(1.0)  # x above 1.1 y
+    # A difference: y +- 0.1 * |IQM(y)| (about 10.45) brackets y itself the same way.
+    assert S.equivalence_p(y, y, 0.1, "difference") == pytest.approx(1 / math.comb(20, 10))
+    assert S.equivalence_verdict(-0.05, 0.08, 10, 0.1, p_value=0.001) == "equivalent"
+    assert S.equivalence_verdict(-0.05, 0.12, 10, 0.1, p_value=0.001) == "not shown"
+    assert S.equivalence_verdict(-0.11, 0.02, 10, 0.1, p_value=0.001) == "not shown"
+    assert S.equivalence_verdict(-0.05, 0.08, 10, 0.1, p_value=0.2) == "not shown"  # test disagrees
+    assert S.equivalence_verdict(-0.05, 0.08, 2, 0.1, p_value=0.001) == "not shown"  # 2 seeds
+    assert S.equivalence_verdict(math.nan, 0.08, 10) == "no data"
+    with pytest.raises(ValueError, match="margin must be in"):
+        S.equivalence_p(y, y, 1.5)
+
+
+@pytest.mark.parametrize("seeds", [5, 10])
+def test_equivalence_is_rare_at_the_margins_edge_and_absent_beyond(seeds):
+    # A population with a 5 % spread: identical pairs should often be equivalent at 10 seeds,
+    # pairs at the margin's edge (ratio 1.1) at most 5 % of the time (the size of the two
+    # one-sided tests), and pairs 30 % apart never.
+    pop = np.random.default_rng(1).normal(1000, 50, 40)
+    rates = S.null_equivalence_rates(pop, seeds, (1.0, 1.1, 0.9, 1.3), n_pairs=200, n_boot=500)
+    assert rates[1.1] <= 0.08 and rates[0.9] <= 0.08  # 5 % plus binomial noise of 200 pairs
+    assert rates[1.3] == 0.0
+    if seeds == 10:
+        assert rates[1.0] >= 0.7  # the power: what "undecided" would have hidden
+    assert rates[1.0] > rates[1.1]
+
+
+def test_many_seeds_without_an_effect_are_equivalent_and_a_large_effect_is_not():
+    rng = np.random.default_rng(4)
+    y = rng.normal(2000, 150, 50)
+    same = rng.normal(2000, 150, 50)
+    e = S.effect_interval(same, y, "ratio", n_boot=2000)
+    p = S.equivalence_p(same, y, 0.1, "ratio")
+    assert S.equivalence_verdict(e.lo90, e.hi90, e.n_min, 0.1, p_value=p) == "equivalent"
+    far = rng.normal(2600, 150, 50)  # 30 % better: decided, never equivalent
+    e = S.effect_interval(far, y, "ratio", n_boot=2000)
+    p = S.equivalence_p(far, y, 0.1, "ratio")
+    assert S.equivalence_verdict(e.lo90, e.hi90, e.n_min, 0.1, p_value=p) == "not shown"
+    assert e.lo > 0.2
+
+
+def test_compare_gives_the_effect_of_each_measure_its_own_reference():
+    rng = np.random.default_rng(0)
+    rows = []
+    for algo, level, drop in (("cppo", 1000.0, 100.0), ("ppo", 1000.0, 300.0)):
+        for seed in range(6):
+            r0 = level + rng.normal(0, 5)
+            rows.append(
+                {
+                    "algo": algo, "env_id": "Hopper-v5", "seed": seed,
+                    "ret_undisturbed": r0, "drop": drop + rng.normal(0, 5),
+                    "ret_disturbed": r0 - drop,
+                }
+            )  # fmt: skip
+    df = pd.DataFrame(rows)
+    drop = C.compare(df, "drop", "cppo", "ppo", ["Hopper-v5"], False, n_boot=500)
+    # The drop's difference (about -200) over ppo's undisturbed return (about 1000).
+    assert drop["effect_kind"] == "difference"
+    iqm_ppo_r0 = S.iqm(df.loc[df["algo"] == "ppo", "ret_undisturbed"])
+    iqm_diff = S.iqm(df.loc[df["algo"] == "cppo", "drop"]) - S.iqm(
+        df.loc[df["algo"] == "ppo", "drop"]
+    )
+    assert drop["effect"] == pytest.approx(iqm_diff / iqm_ppo_r0)
+    assert drop["equivalence"] == "not shown"  # 20 % of the return: outside +-10 %
+    ret = C.compare(df, "ret_disturbed", "cppo", "ppo", ["Hopper-v5"], True, n_boot=500)
+    assert ret["effect_kind"] == "ratio"
+    assert ret["effect"] == pytest.approx(
+        S.iqm(df.loc[df["algo"] == "cppo", "ret_disturbed"])
+        / S.iqm(df.loc[df["algo"] == "ppo", "ret_disturbed"])
+        - 1
+    )
+    same = C.compare(df, "ret_undisturbed", "cppo", "ppo", ["Hopper-v5"], True, n_boot=500)
+    assert same["equivalence"] == "equivalent"  # 0.5 % spread, 6 seeds: well inside 10 %
+    # A return measure with a non-positive run falls back to a difference over |IQM(baseline)|.
+    df.loc[0, "ret_disturbed"] = -5.0
+    neg = C.compare(df, "ret_disturbed", "cppo", "ppo", ["Hopper-v5"], True, n_boot=200)
+    assert neg["effect_kind"] == "difference"
+
+
+def test_holm_corrects_the_equivalence_tests_within_each_family_on_their_own():
+    base = {c: math.nan for c in C.CLAIM_COLUMNS}
+    rows = []
+    for fam, p_equiv in (("a", 0.01), ("a", 0.03), ("b", 0.03), ("primary", 0.04)):
+        rows.append(
+            {
+                **base, "family": fam, "p_value": 0.5, "verdict": "undecided",
+                "equivalence": "equivalent", "p_equiv": p_equiv, "n_target": 10,
+                "n_baseline": 10,
+            }
+        )  # fmt: skip
+    out = C.correct_families(pd.DataFrame(rows), uncorrected=("primary",))
+    # Family a: Holm gives 0.02 and 0.03 (max(2 x 0.01, 1 x 0.03)); b alone: 0.03; primary kept.
+    assert out["p_equiv_holm"].tolist() == pytest.approx([0.02, 0.03, 0.03, 0.04])
+    assert out["equivalence_corrected"].tolist() == ["equivalent"] * 4
+    rows[1]["p_equiv"] = 0.04
+    rows[0]["p_equiv"] = 0.03
+    out = C.correct_families(pd.DataFrame(rows))  # family a: 0.06 and 0.06
+    assert out["equivalence_corrected"].tolist()[:2] == [S.SUGGESTIVE_EQUIVALENT] * 2
+    assert out["verdict_corrected"].tolist() == ["undecided"] * 4  # the rank tests untouched
+
+
+def test_best_smoothed_return_by_hand():
+    ret = pd.Series([0.0, 10.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 50.0])
+    # Windows of 10: the first holds 110 (11.0), the second 110, the third 110, the fourth
+    # 100 + 100 = 200 -> 20.0 (epochs 3-12).
+    assert R.best_smoothed_return(ret) == pytest.approx(20.0)
+    assert R.best_smoothed_return(ret, window=1) == 100.0  # the paper's maximum
+    assert R.best_smoothed_return(pd.Series([1.0, math.nan, 3.0])) == pytest.approx(2.0)
+    assert math.isnan(R.best_smoothed_return(pd.Series([], dtype=float)))
+    # A spike lifts the maximum by its height, the smoothed measure by a tenth of it.
+    steady = pd.Series(np.full(100, 1000.0))
+    spiky = steady.copy()
+    spiky[50] = 3000.0
+    assert R.best_smoothed_return(spiky) - R.best_smoothed_return(steady) == pytest.approx(200)
+
+
+def test_calibrate_equivalence_reports_every_task_seed_count_and_ratio():
+    rng = np.random.default_rng(2)
+    best = pd.DataFrame(
+        {
+            "algo": ["ppo"] * 8 + ["cppo"] * 8,
+            "env_id": ["Hopper-v5"] * 16,
+            "final_ret": np.r_[rng.normal(1000, 40, 8), rng.normal(1500, 60, 8)],
+        }
+    )
+    pops = C.relative_populations(best)
+    assert list(pops) == ["Hopper-v5"] and abs(pops["Hopper-v5"].mean() - 1) < 1e-12
+    cal = C.calibrate_equivalence(best, seeds=(5,), n_pairs=40, n_boot=200)
+    assert cal["ratio"].tolist() == list(C.EQUIVALENCE_CALIBRATION_RATIOS)
+    assert (cal["equivalent"] <= 1).all() and cal.loc[cal["ratio"] == 1.3, "equivalent"].item() == 0
