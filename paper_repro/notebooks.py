@@ -34,7 +34,11 @@ BUILD = REPO / "build" / "notebooks"  # executed notebooks of the shipped figure
 QUICK_FIGURES = REPO / "build" / "quick-figures"  # paper-repro figures --quick
 SCRATCH_FIGURES = REPO / "build" / "scratch-figures"  # the notebooks' own figures_dir default
 # notebook -> the profile whose results it reads (its parameter: <prefix>_results_dir).
-STUDY_NOTEBOOKS = {"ablation_discount": "ablation-discount", "cppo_sensitivity": "cppo-sensitivity"}
+STUDY_NOTEBOOKS = {
+    "ablation_discount": "ablation-discount",
+    "cppo_sensitivity": "cppo-sensitivity",
+    "dose_pilot": "dose-pilot",
+}
 # Profiles whose figures the shipped run (`make figures`) also makes, into figures/<profile>/,
 # from their results as they are (they are never swept here: they take many hours, and a
 # partial grid is shown as partial: every title says how many seeds made it), and the

@@ -1,0 +1,169 @@
+"""The dose of the authors' CVaR term, and the response to it (profiles dose-pilot, dose-hopper).
+
+The *dose* of a ``cppo-code`` run is how much its CVaR penalty acts on its final policy: the
+share of steps whose advantage the penalty lowers, on fresh epochs of the final actor and critic
+with the run's last nu and lambda (:func:`paper_repro.evaluate.penalty_activity`), beside how
+large the penalty is against the advantages' spread and how many of the penalised steps are held
+at the cap. A run without the term (PPO) has dose 0. The pilot picks the settings that give the
+study its dose levels (:func:`pick_doses`); the study asks whether the robustness drop falls as
+the dose rises (:func:`dose_response`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from paper_repro.analysis.results import final_return, list_runs, read_run_progress
+from paper_repro.io import read_json
+
+# What a pilot run's config says of its dose knobs (the authors' own: docs/sources.md).
+KNOBS = ("nu_delay", "cvar_clip_ratio", "delay", "beta", "gamma")
+
+PILOT_COLUMNS = [
+    "algo", "seed", *KNOBS, "final_ret", "penalised", "capped", "penalty_over_std",
+    "penalised_frac_train", "penalised_frac_last", "nu_last", "lam_last",
+]  # fmt: skip
+
+
+def run_dose(run_dir: str | os.PathLike, epochs: int = 5, seed: int = 0) -> dict[str, Any]:
+    """The dose of one finished ``cppo-code`` run (module notes): ``penalised`` (share of steps
+    penalised), ``capped`` (share of those at the cap), ``penalty_over_std`` (mean penalty over
+    the advantages' std), from ``epochs`` fresh epochs of its final policy."""
+    from paper_repro.evaluate import penalty_activity
+
+    act = penalty_activity(run_dir, epochs=epochs, seed=seed)
+    ratio = act["penalty_mean"] / act["advantage_std"] if act["advantage_std"] else math.nan
+    return {
+        "penalised": act["penalised"],
+        "capped": act["capped"],
+        "penalty_over_std": ratio if act["penalised"] > 0 else 0.0,
+    }
+
+
+def pilot_table(
+    results: str | os.PathLike, epochs: int = 5, final_fraction: float = 0.1
+) -> pd.DataFrame:
+    """One row per finished run of a pilot's results folder (:data:`PILOT_COLUMNS`): its knobs
+    (from ``config.json``), final return, dose on the final policy (:func:`run_dose`), the share
+    of steps penalised over all of training and over its last ``final_fraction`` of epochs
+    (progress.csv's ``penalised_frac``), and its last nu and lambda."""
+    results = Path(results)
+    runs = list_runs(results)
+    rows = []
+    for r in runs[runs["done"]].itertuples():
+        cfg = read_json(results / r.run_dir / "config.json")
+        prog = read_run_progress(results / r.run_dir / "progress.csv", r.epochs)
+        frac = pd.to_numeric(prog.get("penalised_frac"), errors="coerce")
+        last = max(1, math.ceil(final_fraction * len(prog)))
+        rows.append(
+            {
+                "algo": r.algo,
+                "seed": r.seed,
+                **{k: float(cfg[k]) for k in KNOBS},
+                "final_ret": final_return(pd.to_numeric(prog["ret_mean"], errors="coerce")),
+                **run_dose(results / r.run_dir, epochs=epochs),
+                "penalised_frac_train": float(frac.mean()),
+                "penalised_frac_last": float(frac.tail(last).mean()),
+                "nu_last": float(prog["eta"].iloc[-1]),
+                "lam_last": float(prog["lam"].iloc[-1]),
+            }
+        )
+    return pd.DataFrame(rows, columns=PILOT_COLUMNS)
+
+
+def pilot_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Per setting (``algo``) of :func:`pilot_table`: its knobs, the number of seeds, and the
+    median over seeds of every measured column, ordered by nu_delay."""
+    if table.empty:
+        return pd.DataFrame(columns=["algo", *KNOBS, "seeds", *PILOT_COLUMNS[2 + len(KNOBS) :]])
+    measured = PILOT_COLUMNS[2 + len(KNOBS) :]
+    out = table.groupby("algo", sort=False).agg(
+        **{k: (k, "first") for k in KNOBS},
+        seeds=("seed", "size"),
+        **{m: (m, "median") for m in measured},
+    )
+    return out.reset_index().sort_values(list(KNOBS[:3])).reset_index(drop=True)
+
+
+DOSE_TARGETS = (0.02, 0.10, 0.30)  # shares of penalised steps the study's three levels aim at
+SHARE_FLOOR = 1e-4  # a share of 0 counts as this on the log scale (never nearest to a target)
+
+
+def pick_doses(summary: pd.DataFrame, targets: Sequence[float] = DOSE_TARGETS) -> pd.DataFrame:
+    """The pilot's rule: for each target share, the setting whose median final-policy share
+    (``penalised``) is nearest to it on a log scale, each setting used once (targets in
+    increasing order; ties to the smaller nu_delay). Columns ``target, algo, penalised,
+    distance`` plus the knobs."""
+    if summary.empty:
+        raise ValueError("the pilot has no finished runs to pick from")
+    left = summary.copy()
+    left["log_share"] = np.log(np.maximum(left["penalised"].to_numpy(float), SHARE_FLOOR))
+    rows = []
+    for t in sorted(targets):
+        if left.empty:
+            raise ValueError(f"the pilot has fewer settings than targets ({len(targets)})")
+        d = (left["log_share"] - math.log(t)).abs()
+        left = left.assign(distance=d).sort_values(["distance", "nu_delay"], kind="stable")
+        best = left.iloc[0]
+        rows.append({"target": t, **best.drop(["log_share"]).to_dict()})
+        left = left.iloc[1:]
+    cols = ["target", "algo", "penalised", "distance", *KNOBS]
+    out = pd.DataFrame(rows)
+    return out[cols + [c for c in out.columns if c not in cols]]
+
+
+# -- the dose-response study ---------------------------------------------------------------------
+# The drop measure of the primary: the drop under each of the four 100-level grids of the
+# authors' protocol over the run's undisturbed return (rel_drop of robustness_table), averaged.
+PRIMARY_DISTURBANCES = ("mass", "mass-authors", "noise", "fgsm")
+
+
+def normalised_drop(
+    robust: pd.DataFrame, disturbances: Sequence[str] = PRIMARY_DISTURBANCES
+) -> pd.DataFrame:
+    """Per run: the mean of ``rel_drop`` (drop over the undisturbed return) over
+    ``disturbances`` (:func:`paper_repro.analysis.tables.robustness_table` rows). Runs missing
+    one of them are left out. Columns ``algo, env_id, seed, run_dir, norm_drop``."""
+    cols = ["algo", "env_id", "seed", "run_dir", "norm_drop"]
+    sub = robust[robust["disturbance"].isin(disturbances)] if not robust.empty else robust
+    if sub.empty:
+        return pd.DataFrame(columns=cols)
+    g = sub.groupby(["algo", "env_id", "seed", "run_dir"], sort=False)
+    out = g.agg(norm_drop=("rel_drop", "mean"), n=("disturbance", "nunique")).reset_index()
+    return out[out["n"] == len(disturbances)][cols].reset_index(drop=True)
+
+
+def dose_response(
+    values: pd.DataFrame, levels: Mapping[str, int], value: str, n_perm: int = 100_000
+) -> dict[str, Any]:
+    """The trend of ``value`` over the ordered dose levels (``levels``: cell -> rank, 0 the zero
+    dose): the two-sided Jonckheere-Terpstra permutation test over runs, the Spearman rho of the
+    runs' values against their level, and the groups' sizes and IQMs in level order."""
+    from scipy import stats as st
+
+    from paper_repro.analysis.stats import iqm, jonckheere_terpstra_p
+
+    order = sorted(levels, key=levels.get)
+    groups = [
+        pd.to_numeric(values.loc[values["algo"] == c, value], errors="coerce").dropna().to_numpy()
+        for c in order
+    ]
+    kept = [(c, g) for c, g in zip(order, groups, strict=True) if g.size]
+    if len(kept) < 2:
+        return {"cells": [c for c, _ in kept], "p": math.nan, "rho": math.nan, "n": []}
+    x = np.concatenate([np.full(g.size, levels[c]) for c, g in kept])
+    y = np.concatenate([g for _, g in kept])
+    return {
+        "cells": [c for c, _ in kept],
+        "n": [int(g.size) for _, g in kept],
+        "iqm": [float(iqm(g)) for _, g in kept],
+        "p": jonckheere_terpstra_p([g for _, g in kept], n_perm=n_perm),
+        "rho": float(st.spearmanr(x, y).statistic),
+    }

@@ -1,0 +1,197 @@
+"""The dose of the authors' CVaR term and the dose-response trend test: the Jonckheere-Terpstra
+test against hand enumeration and simulated monotone and flat responses, the pilot's rule, the
+pilot and study profiles, and the pilot notebook on a tiny real pilot."""
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from paper_repro.analysis import dose as D
+from paper_repro.analysis import stats as S
+from paper_repro.profiles import load_profile
+
+NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+
+
+def brute_force_jt_p(groups) -> float:
+    """Two-sided p over every assignment of the pooled values to groups of the same sizes."""
+    pool = np.concatenate([np.asarray(g, float) for g in groups])
+    sizes = [len(g) for g in groups]
+    centre = (
+        sum(sizes[i] * sizes[j] for i in range(len(sizes)) for j in range(i + 1, len(sizes))) / 2
+    )
+    obs = abs(S.jonckheere_terpstra(groups) - centre)
+    hits = total = 0
+    for perm in itertools.permutations(range(pool.size)):
+        q, parts, k = pool[list(perm)], [], 0
+        for n in sizes:
+            parts.append(q[k : k + n])
+            k += n
+        total += 1
+        hits += abs(S.jonckheere_terpstra(parts) - centre) >= obs - 1e-9
+    return hits / total
+
+
+def test_jonckheere_terpstra_statistic_and_p_by_hand():
+    # Groups [1, 3], [2], [5, 4]: pairs (earlier < later): group 0 vs 1: 2 > 1 -> 1 (2 > 3: 0);
+    # 0 vs 2: all 4; 1 vs 2: both 2. J = 7 of a possible 8.
+    g = [[1.0, 3.0], [2.0], [5.0, 4.0]]
+    assert S.jonckheere_terpstra(g) == 7.0
+    assert S.jonckheere_terpstra([[1.0], [1.0]]) == 0.5  # a tie counts 1/2
+    assert S.jonckheere_terpstra_p(g, n_perm=50_000) == pytest.approx(brute_force_jt_p(g), abs=0.01)
+    h = [[0.5, 2.0], [1.0, 1.0], [3.0]]
+    assert S.jonckheere_terpstra_p(h, n_perm=50_000) == pytest.approx(brute_force_jt_p(h), abs=0.01)
+    with pytest.raises(ValueError, match="at least two non-empty groups"):
+        S.jonckheere_terpstra_p([[1.0]])
+    with pytest.raises(ValueError, match="NaN"):
+        S.jonckheere_terpstra_p([[1.0], [math.nan]])
+
+
+def test_trend_test_finds_a_monotone_response_and_keeps_its_level_on_a_flat_one():
+    rng = np.random.default_rng(0)
+    found = 0
+    for i in range(40):  # five levels of 10 runs, the response falling by 0.4 sd per level
+        groups = [rng.normal(-0.4 * k, 1.0, 10) for k in range(5)]
+        p = S.jonckheere_terpstra_p(groups, n_perm=2000, seed=i)
+        found += p < 0.05
+        assert S.jonckheere_terpstra_p(groups, n_perm=2000, seed=i, alternative="less") <= p
+    assert found >= 36  # the power of this design at that slope is about 0.99
+    false = sum(
+        S.jonckheere_terpstra_p([rng.normal(0, 1, 10) for _ in range(5)], n_perm=1000, seed=i)
+        < 0.05
+        for i in range(200)
+    )
+    assert false <= 18  # 5 % of 200 is 10; 18 is beyond the binomial's 99.5 % quantile
+
+
+def test_dose_response_orders_cells_by_their_planned_level():
+    rows = [
+        {"algo": cell, "norm_drop": v}
+        for cell, vals in (
+            ("high", [0.1, 0.2, 0.15]),
+            ("zero", [0.5, 0.6, 0.55]),
+            ("mid", [0.3, 0.35, 0.4]),
+        )
+        for v in vals
+    ]
+    out = D.dose_response(pd.DataFrame(rows), {"zero": 0, "mid": 1, "high": 2}, "norm_drop", 20_000)
+    assert out["cells"] == ["zero", "mid", "high"] and out["n"] == [3, 3, 3]
+    # Spearman of the level (ranks 2, 2, 2, 5, 5, 5, 8, 8, 8) against a response that falls by
+    # level (ranks 7, 9, 8, 4, 5, 6, 1, 3, 2): -54 / sqrt(54 x 60) = -sqrt(0.9).
+    assert out["rho"] == pytest.approx(-math.sqrt(0.9))
+    assert out["p"] < 0.01  # all 27 between-level pairs fall: the most extreme J
+    assert out["iqm"] == pytest.approx([0.55, 0.35, 0.15])
+
+
+def test_normalised_drop_averages_the_four_grids_and_skips_incomplete_runs():
+    rows = []
+    for run, drops in (("a", [0.1, 0.2, 0.3, 0.4]), ("b", [0.5, 0.5, 0.5])):
+        for d, rel in zip(D.PRIMARY_DISTURBANCES, drops, strict=False):
+            rows.append(
+                {"algo": "x", "env_id": "Hopper-v5", "seed": 0, "run_dir": run,
+                 "disturbance": d, "rel_drop": rel}
+            )  # fmt: skip
+    rows.append({**rows[0], "disturbance": "critic", "rel_drop": 9.0})  # not in the measure
+    out = D.normalised_drop(pd.DataFrame(rows))
+    assert out["run_dir"].tolist() == ["a"] and out["norm_drop"].item() == pytest.approx(0.25)
+
+
+def test_pick_doses_takes_the_nearest_share_on_a_log_scale_each_setting_once():
+    summary = pd.DataFrame(
+        {
+            "algo": ["n5", "n6", "n7", "n8", "n9"],
+            "nu_delay": [0.5, 0.6, 0.7, 0.8, 0.9],
+            "cvar_clip_ratio": 0.027, "delay": 0.002, "beta": 2500.0, "gamma": 0.999,
+            "penalised": [0.0, 0.004, 0.025, 0.09, 0.5],
+        }
+    )  # fmt: skip
+    picked = D.pick_doses(summary)
+    # 2 %: 0.025 (log distance 0.22) beats 0.004 (1.6); 10 %: 0.09; 30 %: 0.5 (0.51 against
+    # 0.09's 1.2, which is taken).
+    assert picked["algo"].tolist() == ["n7", "n8", "n9"]
+    assert picked["target"].tolist() == [0.02, 0.10, 0.30]
+    with pytest.raises(ValueError, match="fewer settings than targets"):
+        D.pick_doses(summary.head(2))
+    with pytest.raises(ValueError, match="no finished runs"):
+        D.pick_doses(summary.iloc[0:0])
+
+
+def test_the_pilot_profile_is_on_tuning_seeds_and_varies_nu_delay_only():
+    prof = load_profile("dose-pilot")
+    assert set(prof.seeds) == {100, 101} and prof.envs == ["Hopper-v5"]
+    evaluation_seeds = set()
+    for name in ("smoke", "lite", "paper-hopper", "ablation-discount"):
+        evaluation_seeds |= set(load_profile(name).seeds)
+    assert not set(prof.seeds) & evaluation_seeds
+    for label in prof.algos:
+        assert prof.base_algo(label) == "cppo-code"
+        assert set(prof.variants[label].overrides) == {"nu_delay"}
+
+
+@pytest.fixture(scope="module")
+def tiny_pilot(tmp_path_factory):
+    """Two tiny cppo-code settings x 2 seeds (3 epochs of 400 Hopper steps), trained by a sweep."""
+    from test_sweep import write_profile
+
+    from paper_repro.sweep import sweep
+
+    root = tmp_path_factory.mktemp("pilot")
+    prof = {
+        "name": "tiny-pilot",
+        "algos": ["low", "high"],
+        "envs": ["Hopper-v5"],
+        "seeds": [100, 101],
+        "total_steps": 1200,
+        "overrides": {"steps_per_epoch": 400, "num_envs": 2, "max_ep_len": 100, "hidden": [16]},
+        "variants": {
+            "low": {"algo": "cppo-code", "overrides": {"nu_delay": 0.1}},
+            "high": {"algo": "cppo-code", "overrides": {"nu_delay": 3.0}},
+        },
+    }
+    outcome = sweep(write_profile(root, prof), results=root / "results", progress=False)
+    assert not outcome.failed
+    return root / "results"
+
+
+def test_the_pilot_table_measures_each_runs_dose(tiny_pilot):
+    table = D.pilot_table(tiny_pilot, epochs=1)
+    assert len(table) == 4 and set(table["algo"]) == {"low", "high"}
+    by = table.groupby("algo")
+    # nu 3 x the mean estimate lies above nearly every step's estimate; 0.1 x it below nearly all.
+    assert by["penalised"].min()["high"] > 0.5 > by["penalised"].max()["low"]
+    assert (table["nu_delay"].isin([0.1, 3.0])).all()
+    assert table["penalised_frac_train"].between(0, 1).all()
+    summary = D.pilot_summary(table)
+    assert summary["algo"].tolist() == ["low", "high"] and (summary["seeds"] == 2).all()
+
+
+def test_the_pilot_notebook_picks_its_doses_and_writes_its_figure(tiny_pilot, tmp_path):
+    from paper_repro.notebooks import run_notebook
+
+    figures = tmp_path / "figures"
+    # Two settings cannot fill three targets: the notebook must say so, not invent a third.
+    with pytest.raises(Exception, match="fewer settings than targets"):
+        run_notebook(
+            NOTEBOOK_DIR / "dose_pilot.ipynb",
+            {"figures_dir": str(figures), "quick": True, "pilot_results_dir": str(tiny_pilot)},
+            out_dir=tmp_path / "build",
+        )
+    # With one more setting (a copy of "high" under another name), it picks all three.
+    import shutil
+
+    shutil.copytree(tiny_pilot / "runs" / "high", tiny_pilot / "runs" / "high2")
+    run_notebook(
+        NOTEBOOK_DIR / "dose_pilot.ipynb",
+        {"figures_dir": str(figures), "quick": True, "pilot_results_dir": str(tiny_pilot)},
+        out_dir=tmp_path / "build",
+    )
+    summary = json.loads((figures / "dose_pilot_summary.json").read_text())
+    assert [p["target"] for p in summary["picked"]] == [0.02, 0.10, 0.30]
+    assert len({p["algo"] for p in summary["picked"]}) == 3
+    for ext in ("png", "pdf", "csv", "md"):
+        assert (figures / f"dose_pilot.{ext}").stat().st_size > 0
