@@ -24,6 +24,11 @@ The format (every table but the first block optional)::
     seeds_per_process = 1               # train up to this many seeds of one (algorithm, env,
     batched_critic = false              # config) in one process; batch their critic fits
 
+    job_order = "env"                   # "env": env, seed, algo; "seed": seed, env, algo (a
+                                        # partial grid then holds whole seeds of every task)
+    [env_algos]                         # the entries of algos trained on one env (default:
+    "Swimmer-v5" = ["ppo", "cppo"]      # all of them), in the order a seed trains them
+
     [[reference]]                       # finished runs of another results folder, read, never
     results = "lite"                    # trained or evaluated here: results/lite next to this
     algos = ["ppo"]                     # profile's folder; envs and seeds default to this
@@ -50,6 +55,10 @@ The format (every table but the first block optional)::
     [risk]                              # return, CVaR and VFR of each policy (policy_risk_stats)
     episodes = 10                       # optional: policy, deterministic, alpha, seed
 
+    [analysis]                          # a study's analysis plan, declared before its runs:
+    [[analysis.rows]]                   # families of planned rows (paper_repro.plan); the
+    family = "primary"                  # sweep ignores it
+
 Overrides are layered: ``total_steps``, then ``[overrides]``, then ``env_overrides``, then a
 variant's ``overrides``, then ``algo_overrides``. Levels are those of :func:`paper_repro.evaluate.evaluate_runs`: mass scales
 k for ``mass`` (every body mass times k; 1 is the unchanged task), perturbation sizes eps (raw
@@ -72,6 +81,7 @@ from pathlib import Path
 from typing import Any
 
 from paper_repro.config import CONFIGS, did_you_mean, make_config
+from paper_repro.plan import Plan, parse_plan
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
 # Those of paper_repro.evaluate (kept here so that reading a profile needs no torch).
@@ -97,7 +107,11 @@ _TOP_KEYS = {
     "reference",
     "seeds_per_process",
     "batched_critic",
+    "job_order",
+    "env_algos",
+    "analysis",
 }
+JOB_ORDERS = ("env", "seed")
 _VARIANT_KEYS = {"algo", "overrides", "description"}
 _REFERENCE_KEYS = {"results", "algos", "envs", "seeds"}
 _EVAL_SETTINGS = {"episodes", "deterministic", "policy", "alpha", "seed"}
@@ -213,6 +227,13 @@ class Profile:
     references: tuple[Reference, ...] = ()
     seeds_per_process: int = 1  # seeds of one (algorithm, env, config) trained in one process
     batched_critic: bool = False  # their critics fitted as one batched computation
+    job_order: str = "env"  # "env": env, seed, algo; "seed": seed, env, algo
+    env_algos: dict[str, tuple[str, ...]] = field(default_factory=dict)  # env -> its entries
+    plan: Plan | None = None  # the analysis plan of [analysis] (paper_repro.plan)
+
+    def algos_for(self, env_id: str) -> tuple[str, ...]:
+        """The entries of ``algos`` trained on ``env_id`` (``env_algos``, else all of them)."""
+        return self.env_algos.get(env_id, self.algos)
 
     def base_algo(self, name: str) -> str:
         """The algorithm behind an entry of ``algos`` (itself, or its variant's algorithm)."""
@@ -231,15 +252,20 @@ class Profile:
 
     def jobs(self) -> list[Job]:
         """Every (algo, env, seed) to train, ordered env, seed, algo (slow environments are not
-        bunched); referenced runs are in :meth:`reference_jobs`."""
+        bunched), or with ``job_order = "seed"`` seed, env, algo (every task of seed k before
+        any of seed k + 1); the algos of an env in ``algos_for``'s order. Referenced runs are in
+        :meth:`reference_jobs`."""
+        if self.job_order == "seed":
+            cells = [(e, s) for s in self.seeds for e in self.envs]
+        else:
+            cells = [(e, s) for e in self.envs for s in self.seeds]
         jobs = []
-        for env_id in self.envs:
-            for seed in self.seeds:
-                for name in self.algos:
-                    ov = self.run_overrides(name, env_id)
-                    total = int(ov.pop("total_steps"))
-                    variant = name if name in self.variants else ""
-                    jobs.append(Job(self.base_algo(name), env_id, seed, total, ov, variant))
+        for env_id, seed in cells:
+            for name in self.algos_for(env_id):
+                ov = self.run_overrides(name, env_id)
+                total = int(ov.pop("total_steps"))
+                variant = name if name in self.variants else ""
+                jobs.append(Job(self.base_algo(name), env_id, seed, total, ov, variant))
         return jobs
 
     def reference_jobs(self) -> list[Job]:
@@ -374,6 +400,10 @@ def parse_profile(
                 f"{list(algos)}"
             )
         _table(ov, f"algo_overrides.{a}")
+    job_order = data.get("job_order", "env")
+    if job_order not in JOB_ORDERS:
+        raise ValueError(f"job_order must be one of {list(JOB_ORDERS)}; got {job_order!r}")
+    env_algos = _env_algos(data.get("env_algos", {}), algos, envs)
 
     profile = Profile(
         name=name,
@@ -390,10 +420,12 @@ def parse_profile(
         references=_references(data.get("reference", []), algos, envs, seeds),
         seeds_per_process=_positive_int(data.get("seeds_per_process", 1), "seeds_per_process"),
         batched_critic=_bool(data.get("batched_critic", False), "batched_critic"),
+        job_order=job_order,
+        env_algos=env_algos,
     )
     # Every run's config must build: make_config checks keys, types and ranges.
     for env_id in envs:
-        for name in algos:
+        for name in profile.algos_for(env_id):
             ov = profile.run_overrides(name, env_id)
             for k in ("algo", "env_id", "seed"):
                 if k in ov:
@@ -412,7 +444,48 @@ def parse_profile(
                 )
 
     evaluations, risk = _evaluations(data.get("evaluate", {}), data.get("risk"), envs)
-    return Profile(**{**profile.__dict__, "evaluations": evaluations, "risk": risk})
+    plan = None
+    if "analysis" in data:
+        plan = parse_plan(
+            data["analysis"],
+            algos,
+            envs,
+            [e.disturbance for e in evaluations],
+            {
+                e: profile.algos_for(e)
+                + tuple(a for ref in profile.references if e in ref.envs for a in ref.algos)
+                for e in envs
+            },
+        )
+    return Profile(**{**profile.__dict__, "evaluations": evaluations, "risk": risk, "plan": plan})
+
+
+def _env_algos(
+    table: Any, algos: tuple[str, ...], envs: tuple[str, ...]
+) -> dict[str, tuple[str, ...]]:
+    """``env_algos``: env -> a non-empty list of entries of ``algos``; every entry of algos
+    trained on some env."""
+    table = _table(table, "env_algos")
+    out = {}
+    for env_id, names in table.items():
+        if env_id not in envs:
+            raise ValueError(
+                f"env_algos names {env_id!r}{did_you_mean(env_id, envs)}, which is not in envs "
+                f"{list(envs)}"
+            )
+        names = _str_list(names, f"env_algos.{env_id}")
+        for a in names:
+            if a not in algos:
+                raise ValueError(
+                    f"env_algos.{env_id} names {a!r}{did_you_mean(a, algos)}, which is not in "
+                    f"algos {list(algos)}"
+                )
+        out[env_id] = names
+    trained = {a for e in envs for a in out.get(e, algos)}
+    idle = [a for a in algos if a not in trained]
+    if idle:
+        raise ValueError(f"algos {idle} are trained on no env (env_algos leaves them out)")
+    return out
 
 
 def _unknown_algos_entry(name: str, variants: Mapping[str, Variant]) -> str:

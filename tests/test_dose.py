@@ -123,9 +123,9 @@ def test_pick_doses_takes_the_nearest_share_on_a_log_scale_each_setting_once():
 
 def test_the_pilot_profile_is_on_tuning_seeds_and_varies_nu_delay_only():
     prof = load_profile("dose-pilot")
-    assert set(prof.seeds) == {100, 101} and prof.envs == ["Hopper-v5"]
+    assert set(prof.seeds) == {100, 101} and prof.envs == ("Hopper-v5",)
     evaluation_seeds = set()
-    for name in ("smoke", "lite", "paper-hopper", "ablation-discount"):
+    for name in ("smoke", "lite", "paper-hopper", "ablation-discount", "paper-rest"):
         evaluation_seeds |= set(load_profile(name).seeds)
     assert not set(prof.seeds) & evaluation_seeds
     for label in prof.algos:
@@ -171,23 +171,19 @@ def test_the_pilot_table_measures_each_runs_dose(tiny_pilot):
 
 
 def test_the_pilot_notebook_picks_its_doses_and_writes_its_figure(tiny_pilot, tmp_path):
+    import shutil
+
     from paper_repro.notebooks import run_notebook
 
     figures = tmp_path / "figures"
-    # Two settings cannot fill three targets: the notebook must say so, not invent a third.
-    with pytest.raises(Exception, match="fewer settings than targets"):
-        run_notebook(
-            NOTEBOOK_DIR / "dose_pilot.ipynb",
-            {"figures_dir": str(figures), "quick": True, "pilot_results_dir": str(tiny_pilot)},
-            out_dir=tmp_path / "build",
-        )
-    # With one more setting (a copy of "high" under another name), it picks all three.
-    import shutil
-
-    shutil.copytree(tiny_pilot / "runs" / "high", tiny_pilot / "runs" / "high2")
+    # Three settings for three targets (two cannot fill them: pick_doses' own test): a copy of
+    # the pilot with "high" once more under another name.
+    pilot = tmp_path / "pilot"
+    shutil.copytree(tiny_pilot, pilot)
+    shutil.copytree(pilot / "runs" / "high", pilot / "runs" / "high2")
     run_notebook(
         NOTEBOOK_DIR / "dose_pilot.ipynb",
-        {"figures_dir": str(figures), "quick": True, "pilot_results_dir": str(tiny_pilot)},
+        {"figures_dir": str(figures), "quick": True, "pilot_results_dir": str(pilot)},
         out_dir=tmp_path / "build",
     )
     summary = json.loads((figures / "dose_pilot_summary.json").read_text())

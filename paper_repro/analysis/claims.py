@@ -144,6 +144,9 @@ EQUIVALENCE_MARGINS: dict[str, float] = {
 # comes from. Every other measure is a ratio of IQMs where all values are positive, else a
 # difference over the baseline's own |IQM|.
 EFFECT_REFERENCE: dict[str, str] = {"drop": "ret_undisturbed"}
+# Measures that are already shares of a return (a normalised drop): their effect is the plain
+# difference, and the margin is in those units (0.10: a tenth of the return).
+EFFECT_ABSOLUTE = frozenset({"norm_drop"})
 EFFECT_COLUMNS = [
     "effect_kind", "effect", "effect_lo", "effect_hi", "effect_lo90", "effect_hi90",
     "margin", "p_equiv", "equivalence",
@@ -279,9 +282,12 @@ def effect_columns(
     if not env_ids or any(not (xs[e].size and ys[e].size) for e in env_ids):
         return out
     positive = all((xs[e] > 0).all() and (ys[e] > 0).all() for e in env_ids)
-    kind = "ratio" if positive and value not in EFFECT_REFERENCE else "difference"
+    relative = value not in EFFECT_REFERENCE and value not in EFFECT_ABSOLUTE
+    kind = "ratio" if positive and relative else "difference"
     scale = None
-    if value in EFFECT_REFERENCE:
+    if value in EFFECT_ABSOLUTE:
+        scale = dict.fromkeys(env_ids, 1.0)
+    elif value in EFFECT_REFERENCE:
         ref = {e: _values(df, baseline, EFFECT_REFERENCE[value], e) for e in env_ids}
         scale = {e: abs(float(iqm(r))) if r.size else math.nan for e, r in ref.items()}
     elif kind == "difference":
@@ -894,6 +900,7 @@ def paper_hopper_claims(
             if not x.size:
                 continue
             stats = _welch_row(x, PAPER_HOPPER_NUMBERS[b.split(":", 1)[1]])
+            stats.update(effect_columns(df, metric, t, "", []))  # no runs: no effect
         else:
             if not (x.size and _values(df, b, metric, env).size):
                 continue

@@ -47,6 +47,38 @@ def run_dose(run_dir: str | os.PathLike, epochs: int = 5, seed: int = 0) -> dict
     }
 
 
+DOSE_COLUMNS = ["algo", "env_id", "seed", "run_dir", "dose", "capped", "penalty_over_std"]
+
+
+def dose_table(results: str | os.PathLike, epochs: int = 5, progress: bool = False) -> pd.DataFrame:
+    """The dose of every finished run of a results folder (:data:`DOSE_COLUMNS`): ``dose`` is
+    :func:`run_dose`'s ``penalised`` for runs of an algorithm with the authors' per-step
+    penalty, 0 for every other run (no CVaR term); ``capped`` and ``penalty_over_std`` NaN
+    there."""
+    from paper_repro.evaluate import PENALTY_ALGOS
+
+    results = Path(results)
+    runs = list_runs(results)
+    runs = runs[runs["done"]]
+    rows = []
+    for r in runs.itertuples():
+        if r.base_algo in PENALTY_ALGOS:
+            d = run_dose(results / r.run_dir, epochs=epochs)
+            vals = {
+                "dose": d["penalised"],
+                "capped": d["capped"],
+                "penalty_over_std": d["penalty_over_std"],
+            }
+        else:
+            vals = {"dose": 0.0, "capped": math.nan, "penalty_over_std": math.nan}
+        rows.append(
+            {"algo": r.algo, "env_id": r.env_id, "seed": r.seed, "run_dir": r.run_dir, **vals}
+        )
+        if progress:
+            print(f"dose of {r.run_dir}: {vals['dose']:.4f}", flush=True)
+    return pd.DataFrame(rows, columns=DOSE_COLUMNS)
+
+
 def pilot_table(
     results: str | os.PathLike, epochs: int = 5, final_fraction: float = 0.1
 ) -> pd.DataFrame:

@@ -559,6 +559,40 @@ def jonckheere_terpstra_p(
     return float((1 + hits) / (1 + n_perm))
 
 
+def spearman_permutation_p(
+    x: ArrayLike, y: ArrayLike, n_perm: int = 100_000, seed: int = 0, exact_up_to: int = 9
+) -> float:
+    """Two-sided permutation p-value of Spearman's rho of ``x`` against ``y`` (average ranks
+    for ties): every permutation of ``y`` up to ``exact_up_to`` points, else ``n_perm`` random
+    ones, p = (1 + #{|rho*| >= |rho|}) / (1 + n_perm). NaN for fewer than 3 points."""
+    from itertools import permutations
+
+    from scipy import stats
+
+    x, y = np.asarray(x, float).reshape(-1), np.asarray(y, float).reshape(-1)
+    if x.size != y.size:
+        raise ValueError(f"x and y differ in length: {x.size} and {y.size}")
+    n = x.size
+    if n < 3:
+        return math.nan
+    rx, ry = stats.rankdata(x), stats.rankdata(y)
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    norm = math.sqrt((rx @ rx) * (ry @ ry))
+    if norm == 0:
+        return 1.0  # a constant: no ordering to test
+    obs = abs(rx @ ry) / norm
+    if n <= exact_up_to:
+        perms = ry[np.array(list(permutations(range(n))))]
+        return float(np.mean(np.abs(perms @ rx) / norm >= obs - 1e-12))
+    rng = np.random.default_rng(seed)
+    hits = 0
+    for start in range(0, n_perm, 10_000):  # in blocks: n_perm x n floats at once is large
+        k = min(10_000, n_perm - start)
+        perms = ry[np.argsort(rng.random((k, n)), axis=1)]
+        hits += int(np.sum(np.abs(perms @ rx) / norm >= obs - 1e-12))
+    return float((1 + hits) / (1 + n_perm))
+
+
 # -- many questions at once -------------------------------------------------------------------
 # A family is a set of verdict rows that answer one question together (for the claims: one
 # claim x one comparison, over tasks, metrics and disturbances, with its pooled row; see

@@ -1,0 +1,197 @@
+"""The rows of a study's declared analysis plan (:mod:`paper_repro.plan`, a profile's
+``[analysis]``), computed on its runs: one row per planned question in the columns of
+:data:`paper_repro.analysis.claims.CLAIM_COLUMNS`, with its family, Holm within each family
+(``primary`` uncorrected), and for trend and Spearman rows their rho.
+
+Verdicts, by kind:
+
+* ``compare``: :func:`paper_repro.analysis.claims.compare` (P(better) with its interval and the
+  rank test must agree) and its effect and equivalence;
+* ``paper``: our runs' mean against the paper's Table 1 mean, std and n by Welch's t-test;
+  "does not hold" when they differ at 5 %, else undecided (a non-significant test is not
+  evidence of equality);
+* ``trend``: the two-sided Jonckheere-Terpstra permutation test over the ordered cells; "holds"
+  when p < 0.05 and Spearman's rho of the runs' values against their level has the claimed sign
+  (lower is better: falling), "does not hold" when p < 0.05 with the other sign. The row's
+  effect is the last cell's against the first's;
+* ``spearman``: Spearman's rho of ``x`` against the measure across the runs of the cells, with
+  a permutation p (:func:`.stats.spearman_permutation_p`: exact up to 9 runs, else 100,000
+  random permutations); "holds" / "does not hold" as for a trend.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from paper_repro.analysis.claims import (
+    CLAIM_COLUMNS,
+    CLAIM_OF_DISTURBANCE,
+    CLAIM_TEXT,
+    PAPER_EMPHASIS,
+    _values,
+    _welch_row,
+    compare,
+    correct_families,
+    effect_columns,
+)
+from paper_repro.analysis.results import env_family
+from paper_repro.analysis.stats import MIN_SEEDS, N_BOOT, verdict_text
+from paper_repro.plan import PRIMARY, ROBUSTNESS_MEASURES, TRAINING_MEASURES, Plan, PlannedRow
+
+PLANNED_COLUMNS = [*CLAIM_COLUMNS, "family", "kind", "cells", "x", "rho"]
+TREND_PERMUTATIONS = 100_000
+
+
+def measure_frame(
+    frames: Mapping[str, pd.DataFrame], metric: str, disturbance: str
+) -> pd.DataFrame:
+    """The per-run frame that holds ``metric``: ``frames["best"]`` for the training returns,
+    ``frames["robust"]`` (one disturbance) for disturbed returns and drops, else the frame named
+    by the measure's source (``norm_drop``, ``risk`` for the risk statistics, ``dose``)."""
+    if metric in TRAINING_MEASURES:
+        return frames["best"]
+    if metric in ROBUSTNESS_MEASURES:
+        rob = frames["robust"]
+        return rob[rob["disturbance"] == disturbance] if not rob.empty else rob
+    key = {"norm_drop": "norm_drop", "dose": "dose"}.get(metric, "risk")
+    if key not in frames:
+        raise KeyError(f"the plan needs the {key!r} table for {metric}; pass frames[{key!r}]")
+    return frames[key]
+
+
+def _verdict_of_sign(p: float, rho: float, higher: bool, n: int) -> str:
+    if n < MIN_SEEDS or not np.isfinite(p) or not np.isfinite(rho):
+        return "undecided" if n else "no data"
+    if p >= 0.05 or rho == 0:
+        return "undecided"
+    return "holds" if (rho > 0) == higher else "does not hold"
+
+
+def _trend_stats(row: PlannedRow, df: pd.DataFrame, n_boot: int) -> dict[str, Any]:
+    from paper_repro.analysis.dose import dose_response
+
+    env = row.envs[0]
+    sub = df[df["env_id"] == env] if not df.empty else df
+    levels = {c: i for i, c in enumerate(row.cells)}
+    res = dose_response(sub, levels, row.metric, n_perm=TREND_PERMUTATIONS)
+    n = min(res["n"]) if res["n"] else 0
+    first, last = row.cells[0], row.cells[-1]
+    ends = compare(sub, row.metric, last, first, [env], row.higher_is_better, n_boot)
+    out = {**ends, "p_value": res["p"], "test": "Jonckheere-Terpstra (permutation)"}
+    out["rho"] = res["rho"]
+    out["verdict"] = _verdict_of_sign(res["p"], res["rho"], row.higher_is_better, n)
+    out["verdict_text"] = verdict_text(out["verdict"], n)
+    return out
+
+
+def _spearman_stats(row: PlannedRow, frames: Mapping[str, pd.DataFrame]) -> dict[str, Any]:
+    from paper_repro.analysis.stats import spearman_permutation_p
+
+    env = row.envs[0] if len(row.envs) == 1 else None
+    x_df = measure_frame(frames, row.x, row.disturbance if row.x in ROBUSTNESS_MEASURES else "")
+    y_df = measure_frame(frames, row.metric, row.disturbance)
+    key = ["algo", "env_id", "seed"]
+    both = x_df[[*key, row.x]].merge(y_df[[*key, row.metric]], on=key, suffixes=("_x", "_y"))
+    both = both[both["algo"].isin(row.cells) & both["env_id"].isin(row.envs)]
+    xs = pd.to_numeric(both.iloc[:, 3], errors="coerce").to_numpy(float)
+    ys = pd.to_numeric(both.iloc[:, 4], errors="coerce").to_numpy(float)
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    xs, ys = xs[ok], ys[ok]
+    from scipy import stats as st
+
+    rho = float(st.spearmanr(xs, ys).statistic) if xs.size >= 3 else math.nan
+    p = spearman_permutation_p(xs, ys)
+    nan3 = dict.fromkeys(["iqm_target", "iqm_target_lo", "iqm_target_hi"], math.nan)
+    out: dict[str, Any] = {
+        "n_target": int(xs.size), "n_baseline": 0, "better": row.x, **nan3,
+        **dict.fromkeys(["iqm_baseline", "iqm_baseline_lo", "iqm_baseline_hi"], math.nan),
+        "poi": math.nan, "poi_lo": math.nan, "poi_hi": math.nan, "p_value": p,
+        "test": "Spearman rho (permutation)", "rho": rho,
+    }  # fmt: skip
+    out["verdict"] = _verdict_of_sign(p, rho, row.higher_is_better, int(xs.size))
+    out["verdict_text"] = verdict_text(out["verdict"], int(xs.size))
+    out["env"] = env or "all"
+    return out
+
+
+def _paper_stats(row: PlannedRow, df: pd.DataFrame) -> dict[str, Any] | None:
+    from paper_repro.analysis.tables import paper_table1
+
+    env = row.envs[0]
+    x = _values(df, row.target, row.metric, env)
+    if not x.size:
+        return None
+    table = paper_table1()
+    algo = row.baseline.split(":", 1)[1]
+    hit = table[(table["algo"] == algo) & (table["env"] == env_family(env))]
+    if hit.empty:
+        return None
+    m, sd, n = (float(hit[c].iloc[0]) for c in ("mean", "std", "n"))
+    return _welch_row(x, (m, sd, int(n)))
+
+
+def planned_claims(
+    plan: Plan, frames: Mapping[str, pd.DataFrame], n_boot: int = N_BOOT
+) -> pd.DataFrame:
+    """Every row of ``plan`` on the runs of ``frames`` (``best``: :func:`load_best`; ``robust``:
+    :func:`robustness_table` rows of every evaluated disturbance; optionally ``risk``
+    (:func:`load_risk`), ``norm_drop`` (:func:`.dose.normalised_drop`) and ``dose``), then Holm
+    within each family (:func:`.claims.correct_families`; ``primary`` uncorrected). Rows whose
+    runs are not there yet are left out, so a partial grid gives the rows it can."""
+    rows = []
+    for r in plan.rows:
+        df = measure_frame(frames, r.metric, r.disturbance) if r.kind != "spearman" else None
+        if r.kind == "compare":
+            if df.empty or not all(
+                _values(df, r.target, r.metric, e).size
+                and _values(df, r.baseline, r.metric, e).size
+                for e in r.envs
+            ):
+                continue
+            stats = compare(
+                df, r.metric, r.target, r.baseline, list(r.envs), r.higher_is_better, n_boot
+            )
+        elif r.kind == "paper":
+            stats = None if df.empty else _paper_stats(r, df)
+            if stats is None:
+                continue
+            stats.update(effect_columns(df, r.metric, r.target, "", []))
+        elif r.kind == "trend":
+            if df.empty:
+                continue
+            stats = _trend_stats(r, df, n_boot)
+        else:
+            stats = _spearman_stats(r, frames)
+            if not stats["n_target"]:
+                continue
+        claim = (
+            "return"
+            if r.disturbance == "none"
+            else CLAIM_OF_DISTURBANCE.get(r.disturbance, r.disturbance)
+        )
+        section, statement = CLAIM_TEXT.get(claim, ("plan", ""))
+        rows.append(
+            {
+                "claim": claim, "section": section, "statement": statement,
+                "env": r.env, "disturbance": r.disturbance, "metric": r.metric,
+                "target": r.target or (r.cells[-1] if r.kind == "trend" else ""),
+                "baseline": r.baseline or (r.cells[0] if r.kind == "trend" else ""),
+                "paper_emphasis": r.env != "all"
+                and env_family(r.env) in PAPER_EMPHASIS.get(claim, ()),
+                "rho": math.nan,
+                **{k: v for k, v in stats.items() if k != "env"},
+                "family": r.family, "kind": r.kind, "cells": ", ".join(r.cells), "x": r.x,
+            }
+        )  # fmt: skip
+    out = pd.DataFrame(rows, columns=PLANNED_COLUMNS)
+    if out.empty:
+        for c in ("p_holm", "p_equiv_holm", "family_rows", "verdict_corrected"):
+            out[c] = pd.Series(dtype=object)
+        out["equivalence_corrected"] = pd.Series(dtype=object)
+        return out
+    return correct_families(out, uncorrected=(PRIMARY,))
