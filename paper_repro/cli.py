@@ -1,7 +1,7 @@
 """paper-repro: reproduce the CPPO paper (IJCAI-22) from training to figures.
 
 Commands: train (one run, or a seed group), evaluate (returns under a disturbance), risk
-(return, CVaR and value function range), sweep (every run of a profile; --dry-run lists them),
+(return, CVaR and value function range), dose (how much the CVaR penalty acts), sweep (every run of a profile; --dry-run lists them),
 figures (sweep, then run the notebooks), report (the executed notebooks as a static site) and
 bench (training throughput). Errors are one line, "paper-repro <command>: error: ...", with
 exit code 2.
@@ -318,6 +318,19 @@ def _risk(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dose(args: argparse.Namespace) -> int:
+    import torch
+
+    from paper_repro.analysis.dose import DOSE_FILE, write_dose_table
+
+    torch.set_num_threads(1)
+    if args.epochs < 1:
+        raise ValueError(f"--epochs must be a positive integer; got {args.epochs}")
+    df = write_dose_table(args.results, epochs=args.epochs, progress=not args.no_progress)
+    print(f"{args.results}/{DOSE_FILE}: {len(df)} runs")
+    return 0
+
+
 def _add_eval_options(p: argparse.ArgumentParser, episodes_default: int | None) -> None:
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (paper-repro train)")
     p.add_argument(
@@ -450,6 +463,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_eval_options(r, 10)
     r.set_defaults(func=_risk)
+
+    d = sub.add_parser(
+        "dose",
+        help="how much each run's CVaR penalty acts on its final policy: RESULTS/dose.csv",
+        description="For every finished run of a results folder, the share of steps the "
+        "authors' CVaR penalty lowers on fresh epochs of its final actor and critic (0 for runs "
+        "without the penalty), with the share held at its cap and its size against the "
+        "advantages' spread. Resumable; a row is redone when its run's final policy changed.",
+    )
+    d.add_argument("results", metavar="RESULTS", help="a results folder (results/<profile>)")
+    d.add_argument("--epochs", type=int, default=5, help="fresh epochs per run (default 5)")
+    d.add_argument("--no-progress", action="store_true", help="print nothing per run")
+    d.set_defaults(func=_dose)
 
     f = sub.add_parser(
         "figures",

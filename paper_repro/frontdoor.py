@@ -308,8 +308,10 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
     figures = Path(figures_dir)
     claims = _with_verdicts(read_table(_read(figures, CLAIMS_TABLE)))
     header = "| the paper's claim | " + " | ".join(TARGETS.values()) + " |"
-    lines = [
-        f"**What we found** ({_caption(figures)}): ✓ holds, ✗ does not hold, (✓)/(✗) only "
+    study = _study_lines(figures)
+    lines = [*study, ""] if study else []
+    lines += [
+        f"**On the lite grid** ({_caption(figures)}): ✓ holds, ✗ does not hold, (✓)/(✗) only "
         "suggestive, ? undecided; the numbers are P(target better than baseline). A verdict "
         "needs its 95% bootstrap interval and a rank test at p < 0.05 to agree, and then to "
         "survive Holm's correction within its family of questions; a row decided on its own p "
@@ -368,23 +370,154 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
             f"- **VPG and PG-CMDP have a low VFR and stay robust** (5.3-5.4; {targets}, per "
             f"task, both VFR estimates): {'; '.join(parts)}."
         )
+    lines += _equivalence_line(claims)
     lines += _ablation_lines(figures, claims)
-    lines += _study_lines(figures)
     return "\n".join(lines)
 
 
 def _study_lines(figures: Path) -> list[str]:
-    """The pre-registered study's primary verdict for the README (none without its figures)."""
+    """The pre-registered study's answer for the README, in plain words: its primary verdict,
+    how large the effect is and what that rules out (none without its figures)."""
     path = figures / STUDY_FIGURES / STUDY_SUMMARY
     if not path.is_file():
         return []
     summary = json.loads(path.read_text())
     done = sum(summary.get("finished_runs", {}).values())
+    lines = [
+        f"**At the paper's budget** (Hopper, 10 seeds x 3M steps, {done} of {STUDY_RUNS} runs, "
+        f"pre-registered; [evidence]({STUDY_EVIDENCE})). The question: does the CVaR term of "
+        "the authors' CPPO (`cppo-code`) raise the final return over PPO run at the same "
+        "discount (gamma 0.999)?"
+    ]
+    primary = (summary.get("primary") or [{}])[0]
+    effect = primary.get("effect")
+    if primary and effect is not None and math.isfinite(effect):
+        verdict = primary.get("verdict_corrected") or primary.get("verdict")
+        equivalent = primary.get("equivalence") == "equivalent"
+        lines.append(
+            f"- The answer: **{verdict}** which side is better (P(better) = "
+            f"{primary['poi']:.2f}, p = {primary['p_value']:.2g}), but the effect is small: "
+            f"`cppo-code`'s final return is {effect:+.1%} of PPO's (90% interval "
+            f"{primary['effect_lo90']:+.1%} to {primary['effect_hi90']:+.1%}), "
+            + (
+                f"inside ±{primary['margin']:.0%}: **equivalent** (exploratory: the margin was "
+                "set after the study). The data rule out a gain or loss larger than that."
+                if equivalent
+                else f"not inside ±{primary['margin']:.0%}, so not shown equivalent either."
+            )
+        )
+    else:
+        lines.append(f"- {summary.get('primary_sentence', '')}")
+    return lines + _study_reading(summary)
+
+
+def _row(
+    rows: list[dict], family: str, target: str, baseline: str, metric: str, dist: str = "none"
+):
+    for r in rows:
+        if r["family"].startswith(family) and (
+            r["target"],
+            r["baseline"],
+            r["metric"],
+            r["disturbance"],
+        ) == (target, baseline, metric, dist):
+            return r
+    return None
+
+
+def _study_reading(summary: Mapping[str, Any]) -> list[str]:
+    """The study's secondary results in plain words, from its summary's rows: robustness as the
+    paper compares and at a matched discount, who matches the paper's number, and what the
+    leads over PPO rest on. Empty for a summary without rows."""
+    rows = summary.get("rows") or []
+    if not rows:
+        return []
+    out = []
+    s3 = [r for r in rows if r["family"].startswith("S3")]
+    if s3:
+        held = [r for r in s3 if r["verdict_corrected"] in ("holds", "does not hold")]
+        ret_rows = [r for r in held if r["metric"] == "ret_disturbed"]
+        drop_rows = [r for r in held if r["metric"] == "drop"]
+        und = summary.get("undisturbed", {})
+        higher = (
+            f" (undisturbed: {und['cppo-code']:.0f} against {und['ppo']:.0f})"
+            if {"cppo-code", "ppo"} <= set(und)
+            else ""
+        )
+        out.append(
+            f"- **Robustness as the paper compares it** (`cppo-code` at gamma 0.999 against `ppo`"
+            f" at 0.99): a higher return under {len(ret_rows)} of 6 disturbances, which follows "
+            f"its higher return without any{higher}; a smaller drop under {len(drop_rows)} of 6. "
+            "So a higher return under disturbance, not a smaller loss to it."
+        )
+    s2 = [r for r in rows if r["family"].startswith("S2") and r["metric"] == "drop"]
+    if s2 and all(r.get("effect_lo90") is not None for r in s2):
+        lo = min(r["effect_lo90"] for r in s2)
+        hi = max(r["effect_hi90"] for r in s2)
+        eq = [r["disturbance"] for r in s2 if r.get("equivalence_corrected") == "equivalent"]
+        out.append(
+            "- **The CVaR term's effect on robustness** (at a matched discount, 0.999): on every "
+            f"disturbance the 90% interval of its effect on the drop lies within {lo:+.0%} to "
+            f"{hi:+.0%} of the undisturbed return, so no larger effect is consistent with the "
+            "data; "
+            + (
+                f"equivalent within ±10% under {_names(eq)}."
+                if eq
+                else "none is shown within ±10%."
+            )
+        )
+    matches = [
+        r
+        for r in rows
+        if r["baseline"] == "paper:cppo" and r["p_value"] is not None and r["p_value"] >= 0.05
+    ]
+    if matches:
+        names = [f"`{r['target']}` (p = {r['p_value']:.2f})" for r in matches]
+        out.append(
+            f"- **The paper's CPPO number** (best-policy return 3145 ± 158): matched (Welch p "
+            f">= 0.05) by {_names(names)}: not a mark of the authors' code."
+        )
+    bug_final = _row(rows, "E2", "cppo-code-bug", "ppo", "final_ret")
+    low_final = _row(rows, "E2", "cppo-code-gamma0.99", "ppo", "final_ret")
+    bug_smooth = _row(rows, "E1", "cppo-code-bug", "ppo", "best_ret_smooth")
+    bug_best = _row(rows, "S6", "cppo-code-bug", "ppo", "best_ret_mean")
+    if bug_final and low_final and bug_smooth and bug_best:
+        out.append(
+            "- **The lead over PPO** of the authors' code as they ran it (`cppo-code-bug`: their "
+            "whole-buffer bug, one env copy): on final return it beats `ppo` "
+            f"({bug_final['effect']:+.0%}, P = {bug_final['poi']:.2f}), but the same code at "
+            f"PPO's discount does not ({low_final['effect']:+.0%}, P = {low_final['poi']:.2f}): "
+            "the lead is the discount. On the best 10-epoch mean return it is "
+            f"{bug_smooth['verdict_corrected']} (P = {bug_smooth['poi']:.2f}), on the paper's "
+            f"best-policy maximum it is below (P = {bug_best['poi']:.2f}) because that maximum "
+            "rewards PPO's unstable runs."
+        )
+    ppo_paper = _row(rows, "S6", "ppo", "paper:ppo", "best_ret_mean")
+    if ppo_paper:
+        out.append(
+            f"- Our PPO's best-policy return ({ppo_paper['iqm_target']:.0f}) against the "
+            f"paper's ({ppo_paper['iqm_baseline']:.0f}) is descriptive, not a finding: the paper "
+            "does not define the measure (its caption says best policy, its text final mean) or "
+            "its step count, and ran -v3 with the old MuJoCo masses on one env copy."
+        )
+    return out
+
+
+def _equivalence_line(claims: pd.DataFrame) -> list[str]:
+    """How many lite rows the equivalence verdict settles, and which comparisons they are."""
+    if "equivalence_corrected" not in claims:
+        return []
+    eq = claims[claims["equivalence_corrected"] == "equivalent"]
+    tested = int(pd.to_numeric(claims.get("p_equiv"), errors="coerce").notna().sum())
+    if not tested:
+        return []
+    pairs = [
+        f"`{t}` vs `{b}`" for t, b in dict.fromkeys(zip(eq["target"], eq["baseline"], strict=True))
+    ]
     return [
-        f"- **At the paper's budget** (Hopper, 10 seeds x 3M steps, pre-registered; "
-        f"[evidence]({STUDY_EVIDENCE})): does `cppo-code`'s CVaR term raise the final return "
-        f"at a matched discount (gamma 0.999)? {done} of {STUDY_RUNS} runs. "
-        f"{summary.get('primary_sentence', '')}"
+        f"- **Equivalent within ±10%** (exploratory; 90% interval of the effect inside the margin "
+        f"and both one-sided tests, after Holm): {len(eq)} of {tested} rows"
+        + (f", in {_names(pairs[:6])}{' and others' if len(pairs) > 6 else ''}." if pairs else ".")
     ]
 
 
@@ -477,6 +610,20 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         "",
         f"- {summary.get('primary_sentence', '')}",
     ]
+    activity = summary.get("activity") or []
+    if activity:
+        cols = list(activity[0])
+        lines += [
+            "",
+            "How much the CVaR term acts on the final policies (`results/paper-hopper/dose.csv`:"
+            " 5 fresh epochs of each final actor and critic with the run's last nu and lambda;"
+            " `paper-repro dose`):",
+            "",
+            "| " + " | ".join(cols) + " |",
+            "|" + "---|" * len(cols),
+            *["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in activity],
+            "",
+        ]
     named = summary.get("decided_rows", {})
     for f in summary.get("families", []):
         if f["family"] == "primary":

@@ -56,9 +56,10 @@ PROFILE_FIGURES: dict[str, tuple[str, ...]] = {
         "ablation_discount",
         "paper_hopper",
     ),
+    "dose-hopper": ("fig1_training_curves", "multipliers", "compute", "dose_hopper"),
 }
 # Notebooks that belong to one of those profiles only (not run for the main profile).
-PROFILE_ONLY_NOTEBOOKS = {"paper_hopper": "paper-hopper"}
+PROFILE_ONLY_NOTEBOOKS = {"paper_hopper": "paper-hopper", "dose_hopper": "dose-hopper"}
 
 
 def study_results_complete(profile: str, results_root: Path = REPO / "results") -> bool:

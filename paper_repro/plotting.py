@@ -635,10 +635,10 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
         ex.set_ylim(len(sub) - 0.5, -0.5)
         ex.set_yticks([])
         ex.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:+.0%}"))
-    axes[-1, 0].set_xlabel("P(target better than baseline), with its 95% bootstrap interval")
+    axes[-1, 0].set_xlabel("P(target better than baseline)\nwith its 95% bootstrap interval")
     axes[-1, 1].set_xlabel(
-        "relative effect (IQM ratio - 1, or difference over the baseline's scale): 95% thin,"
-        " 90% thick; shaded: the equivalence margin"
+        "relative effect (IQM ratio - 1, or difference over the baseline's scale)\n"
+        "95% interval thin, 90% thick; shaded: the equivalence margin"
     )
     legend = [
         Line2D([], [], marker="o", ls="", color=c, label=f"{VERDICT_MARK[v]} {v}")

@@ -3,7 +3,7 @@
 A run folder holds:
 
 * ``config.json``            -- the full resolved config;
-* ``meta.json``              -- package versions, git commit, Python, platform;
+* ``meta.json``              -- package versions, git commit, Python, platform, CPU;
 * ``progress.csv``           -- one row per epoch (see ``PROGRESS_COLUMNS``);
 * ``policy_final.safetensors`` and ``policy_best.safetensors`` -- actor and critic weights
   ("best": the policy whose training batch had the highest mean return of complete episodes,
@@ -129,6 +129,29 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[pkg] = "not installed"
     return out
+
+
+# The CPU features that change how float kernels round (and so a run's numbers from its first
+# epoch on): runs trained on CPUs that differ in them agree in distribution, not bit for bit.
+NUMERIC_CPU_FLAGS = ("avx512f", "avx2", "fma")
+
+
+def cpu_info() -> dict[str, Any]:
+    """The CPU a run is trained on: its model name and :data:`NUMERIC_CPU_FLAGS` (Linux's
+    /proc/cpuinfo; "unknown" elsewhere)."""
+    model, flags = "", set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = (x.strip() for x in line.partition(":"))
+            if key == "model name" and not model:
+                model = value
+            elif key == "flags":
+                flags = set(value.split())
+                break
+    except OSError:
+        pass
+    model = model or platform.processor() or "unknown"
+    return {"model": model, **{f: f in flags for f in NUMERIC_CPU_FLAGS}}
 
 
 def git_commit() -> dict[str, Any]:
@@ -617,6 +640,7 @@ def _start_run(cfg: BaseConfig, out: Path, mode: str, trainer: dict[str, Any]) -
             "versions": package_versions(),
             "git": git_commit(),
             "platform": platform.platform(),
+            "cpu": cpu_info(),
             "trainer": trainer,
         },
     )

@@ -58,7 +58,7 @@ EVAL_SECONDS = {**dict.fromkeys(ABLATION_LABELS, 60.0), "vpg": 30.0, "ppo": 90.0
 
 
 def synthetic_return(algo: str, env: str, seed: int, disturbance: str, level: float) -> float:
-    size = abs(math.log2(level)) if disturbance == "mass" else level / 0.1
+    size = abs(math.log2(level)) if disturbance in ("mass", "mass-authors") else level / 0.1
     if disturbance == "none":
         size = 0.0
     base = BASE[algo][env] + 10.0 * seed
@@ -1531,6 +1531,9 @@ def test_paper_hopper_claims_on_a_made_up_grid():
         "S4 the discount",
         "S5 what the bug does",
         "S6 the paper's numbers",
+        # the exploratory families with runs (E1 needs best_ret_smooth, which this frame lacks)
+        "E2 the leads over ppo on final return (exploratory)",
+        "E3 who matches the paper's numbers (exploratory)",
     }  # fmt: skip (no disturbance rows yet)
     # Welch's t by hand: ours mean m1, sd s1, n1 = 10 against the paper's CPPO 3144.6 +- 158.4.
     w = out[out["baseline"] == "paper:cppo"].iloc[0]
@@ -1743,7 +1746,8 @@ def test_the_paper_hopper_notebook_on_the_shipped_results_writes_legible_figures
     assert_no_overprinted_text(tmp_path / "layout", ["ablation_discount"])
     claims = pd.read_csv(figures / "paper_hopper_claims.csv")
     assert {"family", "p_holm", "verdict_corrected"} <= set(claims.columns)
-    assert set(claims["family"]) == {f for f, *_ in C.paper_hopper_plan()}
+    planned = C.paper_hopper_plan() + C.paper_hopper_exploratory_plan()
+    assert set(claims["family"]) == {f for f, *_ in planned}
     block = study_block(tmp_path)
     assert "- S5 what the bug does:" in block and "  - cppo-code-bug vs cppo-code" in block
 

@@ -191,3 +191,117 @@ def test_the_pilot_notebook_picks_its_doses_and_writes_its_figure(tiny_pilot, tm
     assert len({p["algo"] for p in summary["picked"]}) == 3
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"dose_pilot.{ext}").stat().st_size > 0
+
+
+def test_the_dose_table_is_resumable_and_never_keeps_a_row_of_another_policy(
+    tiny_pilot, tmp_path, monkeypatch
+):
+    import shutil
+
+    from paper_repro.cli import main as cli_main
+
+    results = tmp_path / "results"
+    shutil.copytree(tiny_pilot, results)
+    assert cli_main(["dose", str(results), "--epochs", "1", "--no-progress"]) == 0
+    first = D.load_dose(results)
+    assert len(first) == 4 and first["dose"].between(0, 1).all()
+    # Run again: every row is kept, none recomputed.
+    monkeypatch.setattr(D, "run_dose", lambda *a, **k: pytest.fail("a kept row was recomputed"))
+    again = D.write_dose_table(results, epochs=1, progress=False)
+    pd.testing.assert_frame_equal(again[D.DOSE_COLUMNS], first)
+    # A run whose final policy changed (retrained) is refused by the reader, redone by the writer.
+    run = results / first["run_dir"].iloc[0]
+    other = results / first["run_dir"].iloc[-1]
+    shutil.copy(other / "policy_final.safetensors", run / "policy_final.safetensors")
+    with pytest.raises(ValueError, match=r"final policy of .* changed since its row; make it with"):
+        D.load_dose(results)
+    calls = []
+    monkeypatch.setattr(
+        D,
+        "run_dose",
+        lambda *a, **k: (
+            calls.append(a) or {"penalised": 0.5, "capped": 0.0, "penalty_over_std": 0.1}
+        ),
+    )
+    D.write_dose_table(results, epochs=1, progress=False)
+    assert len(calls) == 1 and D.load_dose(results).loc[0, "dose"] == 0.5
+    (results / D.DOSE_FILE).unlink()
+    with pytest.raises(FileNotFoundError, match="no dose table; make it with `paper-repro dose"):
+        D.load_dose(results)
+
+
+DOSE_LEVELS = [
+    "ppo-gamma0.999",
+    "cppo-code",
+    "cppo-code-dose02",
+    "cppo-code-dose10",
+    "cppo-code-dose30",
+]
+
+
+def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp_path, monkeypatch):
+    """Synthetic runs whose sensitivity to every disturbance falls with the dose level: the
+    notebook computes the profile's plan and its primary trend holds, with the effect of the
+    highest level against the zero level; the figure and tables are written."""
+    import test_analysis as TA
+    from test_sweep import toml_dumps
+
+    from paper_repro.notebooks import run_notebook
+
+    monkeypatch.setitem(TA.GRIDS, "mass-authors", [0.5, 1.0, 2.0])
+    for rank, label in enumerate(DOSE_LEVELS):
+        monkeypatch.setitem(TA.BASE, label, {"Hopper-v5": 1000.0})
+        monkeypatch.setitem(TA.SENSITIVITY, label, 0.3 - 0.05 * rank)
+        monkeypatch.setitem(TA.EVAL_SECONDS, label, 1.0)
+    config_of = {
+        lab: {"algo": "ppo" if lab.startswith("ppo") else "cppo-code"} for lab in DOSE_LEVELS
+    }
+    results = TA.write_synthetic_results(
+        tmp_path / "results" / "tiny-dose", algos=tuple(DOSE_LEVELS), envs=("Hopper-v5",),
+        seeds=(0, 1, 2, 3), unfinished=None, config_of=config_of,
+    )  # fmt: skip
+    runs = pd.read_csv(results / "eval" / "none.csv")[["algo", "env_id", "seed", "run_dir"]]
+    dose = runs.assign(
+        dose=[DOSE_LEVELS.index(a) * 0.05 for a in runs["algo"]], capped=0.0,
+        penalty_over_std=0.1, epochs=5, policy_sha256="none",
+    )  # fmt: skip
+    dose.to_csv(results / D.DOSE_FILE, index=False)
+    cells = json.dumps(DOSE_LEVELS)
+    plan = {
+        "name": "tiny-dose", "algos": DOSE_LEVELS, "envs": ["Hopper-v5"], "seeds": [0, 1, 2, 3],
+        "total_steps": 8000,
+        "variants": {
+            lab: {"algo": "ppo" if lab.startswith("ppo") else "cppo-code"}
+            for lab in DOSE_LEVELS if lab not in ("cppo-code",)
+        },
+        "evaluate": {"none": {}, "mass": {"levels": [0.5, 1.0, 2.0]},
+                     "mass-authors": {"levels": [0.5, 1.0, 2.0]}, "noise": {"levels": [0.1]},
+                     "fgsm": {"levels": [0.1]}},
+        "risk": {"episodes": 3},
+        "analysis": {"rows": [
+            {"family": "primary", "kind": "trend", "cells": json.loads(cells),
+             "envs": ["Hopper-v5"], "measures": ["norm_drop"]},
+            {"family": "S1", "kind": "trend", "cells": json.loads(cells), "envs": ["Hopper-v5"],
+             "measures": ["drop"], "disturbances": ["mass", "noise"]},
+            {"family": "S5", "kind": "spearman", "cells": json.loads(cells), "x": "dose",
+             "envs": ["Hopper-v5"], "measures": ["norm_drop"]},
+        ]},
+    }  # fmt: skip
+    profile = tmp_path / "tiny-dose.toml"
+    profile.write_text(toml_dumps(plan))
+    figures = tmp_path / "figures"
+    run_notebook(
+        NOTEBOOK_DIR / "dose_hopper.ipynb",
+        {"figures_dir": str(figures), "quick": True, "profile": str(profile),
+         "results_dir": str(results)},
+        out_dir=tmp_path / "build",
+    )  # fmt: skip
+    summary = json.loads((figures / "dose_hopper_summary.json").read_text())
+    (primary,) = summary["primary"]
+    assert primary["verdict"] == "holds" and primary["rho"] < 0, primary  # the drop falls with dose
+    assert primary["effect"] < 0 and primary["target"] == "cppo-code-dose30"
+    claims = pd.read_csv(figures / "dose_hopper_claims.csv")
+    assert set(claims["family"]) == {"primary", "S1", "S5"}
+    assert claims.loc[claims["family"] == "S5", "verdict"].item() == "holds"  # more dose, less drop
+    for ext in ("png", "pdf", "csv", "md"):
+        assert (figures / f"dose_hopper.{ext}").stat().st_size > 0

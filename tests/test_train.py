@@ -216,6 +216,9 @@ def test_run_folder_contents(tmp_path):
     assert cfg["algo"] == "cppo" and cfg["alpha"] == 0.9 and cfg["hidden"] == [64, 32]
     meta = json.loads((tmp_path / "meta.json").read_text())
     assert {"torch", "gymnasium", "mujoco"} <= set(meta["versions"]) and "commit" in meta["git"]
+    # The CPU: its float kernels decide whether two machines give the same numbers.
+    assert meta["cpu"]["model"] and set(meta["cpu"]) == {"model", "avx512f", "avx2", "fma"}
+    assert all(isinstance(meta["cpu"][f], bool) for f in ("avx512f", "avx2", "fma"))
     rows = read_progress(tmp_path / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1] and rows[-1]["total_steps"] == 4000
     assert all(

@@ -37,6 +37,7 @@ from paper_repro.analysis.claims import (
     robustness_claims,
     verdict_counts,
 )
+from paper_repro.analysis.dose import dose_activity, dose_activity_table
 from paper_repro.analysis.results import (
     available_disturbances,
     check_one_trainer,
@@ -86,6 +87,8 @@ from paper_repro.analysis.tables import (
 )
 
 __all__ = [
+    "dose_activity",
+    "dose_activity_table",
     "paper_budget_table",
     "compare_with_lite",
     "paper_hopper_claims",

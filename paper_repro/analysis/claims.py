@@ -191,6 +191,8 @@ CORRECTION_COLUMNS = [
 
 
 def _values(df: pd.DataFrame, algo: str, value: str, env_id: str | None = None) -> np.ndarray:
+    if value not in df:  # a measure these results do not have (yet): no runs to compare
+        return np.array([])
     sub = df[df["algo"] == algo]
     if env_id is not None:
         sub = sub[sub["env_id"] == env_id]
@@ -1063,6 +1065,23 @@ def decided_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
             label = row_label(r.target, r.baseline, r.disturbance, r.metric)
             rows.append(f"{label}: {r.verdict_corrected}")
     return out
+
+
+# A claim row in a study's summary JSON: what the front door needs to read the study in words.
+SUMMARY_ROW_COLUMNS = [
+    "family", "target", "baseline", "disturbance", "metric", "n_target", "n_baseline",
+    "iqm_target", "iqm_baseline", "poi", "p_value", "verdict", "verdict_corrected",
+    "effect_kind", "effect", "effect_lo90", "effect_hi90", "margin", "equivalence_corrected",
+]  # fmt: skip
+
+
+def undisturbed_iqms(none: pd.DataFrame) -> dict[str, float]:
+    """Per cell, the IQM over its runs of the undisturbed evaluation return (the ``none``
+    table's ``ret_mean``, final policy)."""
+    if none.empty:
+        return {}
+    sub = none[none["policy"] == "final"] if "policy" in none else none
+    return {str(a): float(iqm(g.to_numpy(float))) for a, g in sub.groupby("algo")["ret_mean"]}
 
 
 def equivalent_rows(claims: pd.DataFrame) -> dict[str, list[str]]:

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from paper_repro.analysis.results import final_return, list_runs, read_run_progress
-from paper_repro.io import read_json
+from paper_repro.io import read_json, read_table, write_table_atomic
 
 # What a pilot run's config says of its dose knobs (the authors' own: docs/sources.md).
 KNOBS = ("nu_delay", "cvar_clip_ratio", "delay", "beta", "gamma")
@@ -77,6 +77,124 @@ def dose_table(results: str | os.PathLike, epochs: int = 5, progress: bool = Fal
         if progress:
             print(f"dose of {r.run_dir}: {vals['dose']:.4f}", flush=True)
     return pd.DataFrame(rows, columns=DOSE_COLUMNS)
+
+
+DOSE_FILE = "dose.csv"  # <results>/dose.csv: every finished run's dose (paper-repro dose)
+DOSE_FILE_COLUMNS = [*DOSE_COLUMNS, "epochs", "policy_sha256"]
+
+
+def _policy_hash(run_dir: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256((run_dir / "policy_final.safetensors").read_bytes()).hexdigest()[:16]
+
+
+def write_dose_table(
+    results: str | os.PathLike, epochs: int = 5, progress: bool = True
+) -> pd.DataFrame:
+    """``<results>/dose.csv``: :func:`dose_table`'s rows with the epochs used and a hash of each
+    run's final policy. Resumable: a row is kept while its run's final policy and the epochs are
+    unchanged, recomputed otherwise (a retrained folder never keeps an old row); written
+    atomically, runs in the order of :func:`list_runs`."""
+    from paper_repro.evaluate import PENALTY_ALGOS
+
+    results = Path(results)
+    path = results / DOSE_FILE
+    old = read_table(path) if path.is_file() else pd.DataFrame(columns=DOSE_FILE_COLUMNS)
+    kept = {(r.run_dir, r.policy_sha256, int(r.epochs)): r for r in old.itertuples(index=False)}
+    runs = list_runs(results)
+    rows = []
+    for r in runs[runs["done"]].itertuples():
+        digest = _policy_hash(results / r.run_dir)
+        hit = kept.get((r.run_dir, digest, int(epochs)))
+        if hit is not None:
+            rows.append(hit._asdict())
+            continue
+        if r.base_algo in PENALTY_ALGOS:
+            d = run_dose(results / r.run_dir, epochs=epochs)
+            vals = {"dose": d["penalised"], "capped": d["capped"]}
+            vals["penalty_over_std"] = d["penalty_over_std"]
+        else:
+            vals = {"dose": 0.0, "capped": math.nan, "penalty_over_std": math.nan}
+        rows.append(
+            {"algo": r.algo, "env_id": r.env_id, "seed": r.seed, "run_dir": r.run_dir, **vals,
+             "epochs": int(epochs), "policy_sha256": digest}
+        )  # fmt: skip
+        if progress:
+            print(f"{r.run_dir}: dose {vals['dose']:.4f}", flush=True)
+        write_table_atomic(path, pd.DataFrame(rows, columns=DOSE_FILE_COLUMNS))  # resumable
+    out = pd.DataFrame(rows, columns=DOSE_FILE_COLUMNS)
+    write_table_atomic(path, out)
+    return out
+
+
+def load_dose(results: str | os.PathLike) -> pd.DataFrame:
+    """``<results>/dose.csv`` (:func:`write_dose_table`), checked against the folder's finished
+    runs: FileNotFoundError or ValueError naming the file and the command that (re)makes it when
+    it is missing, or a run is missing from it or its final policy changed since."""
+    results = Path(results)
+    path = results / DOSE_FILE
+    fix = f"make it with `paper-repro dose {results}`"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no dose table; {fix}")
+    table = read_table(path)
+    missing = sorted(set(list_runs(results).query("done")["run_dir"]) - set(table["run_dir"]))
+    if missing:
+        raise ValueError(f"{path} lacks {len(missing)} finished run(s), e.g. {missing[0]}; {fix}")
+    stale = [
+        r.run_dir
+        for r in table.itertuples()
+        if (results / r.run_dir / "policy_final.safetensors").is_file()
+        and _policy_hash(results / r.run_dir) != r.policy_sha256
+    ]
+    if stale:
+        raise ValueError(f"{path}: the final policy of {stale[0]} changed since its row; {fix}")
+    return table[DOSE_COLUMNS]
+
+
+def dose_activity(results: str | os.PathLike) -> pd.DataFrame:
+    """:func:`load_dose`'s rows of the runs whose algorithm has the authors' penalty (the others
+    have dose 0 by construction)."""
+    from paper_repro.evaluate import PENALTY_ALGOS
+
+    table = load_dose(results)
+    runs = list_runs(results)[["run_dir", "base_algo"]]
+    table = table.merge(runs, on="run_dir")
+    return table[table["base_algo"].isin(PENALTY_ALGOS)].drop(columns="base_algo")
+
+
+ACTIVITY_COLUMNS = [
+    "cell",
+    "runs",
+    "steps penalised",
+    "none penalised",
+    "at the cap",
+    "penalty / advantage std",
+]
+
+
+def dose_activity_table(activity: pd.DataFrame) -> pd.DataFrame:
+    """Per cell of :func:`dose_activity`'s rows: the range over its runs of the share of steps
+    penalised (and its median), how many runs had none, the median share of penalised steps at
+    the cap, and the range of the penalty's mean over the advantages' std."""
+
+    def rng(v: pd.Series, fmt: str) -> str:
+        v = v.dropna()
+        return "" if v.empty else f"{v.min():{fmt}}-{v.max():{fmt}}"
+
+    rows = []
+    for cell, g in activity.groupby("algo", sort=False):
+        rows.append(
+            {
+                "cell": cell,
+                "runs": len(g),
+                "steps penalised": f"{rng(g['dose'], '.2%')} (median {g['dose'].median():.2%})",
+                "none penalised": int((g["dose"] == 0).sum()),
+                "at the cap": "" if g["capped"].dropna().empty else f"{g['capped'].median():.0%}",
+                "penalty / advantage std": rng(g["penalty_over_std"][g["dose"] > 0], ".2f"),
+            }
+        )
+    return pd.DataFrame(rows, columns=ACTIVITY_COLUMNS)
 
 
 def pilot_table(
@@ -199,3 +317,48 @@ def dose_response(
         "p": jonckheere_terpstra_p([g for _, g in kept], n_perm=n_perm),
         "rho": float(st.spearmanr(x, y).statistic),
     }
+
+
+def per_run_table(
+    frames: Mapping[str, pd.DataFrame], cells: Sequence[str], disturbances: Sequence[str]
+) -> pd.DataFrame:
+    """One row per run of ``cells``: its dose, final return, normalised drop, drop under each
+    of ``disturbances`` (``drop:<name>``), VFRs and -CVaR, from the frames of
+    :func:`paper_repro.analysis.planned.planned_claims` (``best``, ``robust``, ``risk``,
+    ``norm_drop``, ``dose``)."""
+    out = frames["dose"][["run_dir", "dose"]].merge(
+        frames["best"][["run_dir", "algo", "seed", "final_ret"]], on="run_dir"
+    )
+    out = out.merge(frames["norm_drop"][["run_dir", "norm_drop"]], on="run_dir", how="left")
+    rob = frames["robust"]
+    if not rob.empty:
+        wide = rob[rob["disturbance"].isin(disturbances)].pivot_table(
+            index="run_dir", columns="disturbance", values="drop", aggfunc="first"
+        )
+        out = out.merge(wide.add_prefix("drop:").reset_index(), on="run_dir", how="left")
+    risk = frames["risk"]
+    cols = [c for c in ("vfr_mc_099", "vfr_critic", "ret_cvar") if c in risk]
+    out = out.merge(risk[["run_dir", *cols]], on="run_dir", how="left")
+    out = out[out["algo"].isin(cells)]
+    order = {c: i for i, c in enumerate(cells)}
+    return out.sort_values(["algo", "seed"], key=lambda s: s.map(order) if s.name == "algo" else s)
+
+
+def level_summary(
+    per_run: pd.DataFrame, cells: Sequence[str], value: str, n_boot: int = 10_000
+) -> pd.DataFrame:
+    """Per dose level (cell, in order): its runs, the median dose, the IQM of ``value`` with its
+    95 % bootstrap interval. Levels without a finite value are left out."""
+    from paper_repro.analysis.stats import iqm_ci
+
+    rows = []
+    for rank, cell in enumerate(cells):
+        sub = per_run[per_run["algo"] == cell].dropna(subset=[value])
+        if sub.empty:
+            continue
+        iv = iqm_ci(sub[value].to_numpy(float), n_boot=n_boot)
+        rows.append(
+            {"level": rank, "algo": cell, "runs": len(sub), "dose": float(sub["dose"].median()),
+             "iqm": iv.point, "iqm_lo": iv.lo, "iqm_hi": iv.hi}
+        )  # fmt: skip
+    return pd.DataFrame(rows, columns=["level", "algo", "runs", "dose", "iqm", "iqm_lo", "iqm_hi"])

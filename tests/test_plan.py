@@ -1,0 +1,202 @@
+"""A study's analysis plan in its profile ([analysis]): parsing with clear errors, expansion into
+planned rows, the new profile keys (env_algos, job_order), and the planned rows computed on the
+shipped paper-hopper runs against that study's own analysis code."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from paper_repro.analysis import claims as C
+from paper_repro.analysis import results as R
+from paper_repro.analysis import tables as T
+from paper_repro.analysis.planned import planned_claims
+from paper_repro.plan import Plan, PlannedRow, parse_plan
+from paper_repro.profiles import PROFILES_DIR, load_profile, parse_profile
+
+ALGOS = ("ppo", "cppo-code", "ppo-gamma0.999")
+ENVS = ("Hopper-v5", "Swimmer-v5")
+DISTS = ("none", "mass", "noise")
+
+
+def plan_of(*rows, margin=0.1):
+    return parse_plan({"margin": margin, "rows": list(rows)}, ALGOS, ENVS, DISTS)
+
+
+def test_a_row_spec_expands_per_env_measure_and_disturbance():
+    plan = plan_of(
+        {"family": "S1", "target": "cppo-code", "baseline": "ppo", "envs": list(ENVS),
+         "measures": ["ret_disturbed", "drop"], "disturbances": ["mass", "noise"]},
+        {"family": "primary", "target": "cppo-code", "baseline": "ppo", "envs": list(ENVS),
+         "pooled": True, "measures": ["final_ret"]},
+    )  # fmt: skip
+    s1 = [r for r in plan.rows if r.family == "S1"]
+    assert len(s1) == 2 * 2 * 2 and {r.env for r in s1} == set(ENVS)
+    assert {r.higher_is_better for r in s1 if r.metric == "drop"} == {False}
+    (primary,) = [r for r in plan.rows if r.family == "primary"]
+    assert primary.env == "all" and primary.envs == ENVS
+    assert plan.families == ["S1", "primary"] and plan.margin == 0.1
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"family": "S", "target": "cppo-code", "baseline": "trpo", "envs": ["Hopper-v5"],
+          "measures": ["final_ret"]}, "'trpo' is not trained on Hopper-v5"),
+        ({"family": "S", "target": "ppo", "baseline": "cppo-code", "envs": ["Ant-v5"],
+          "measures": ["final_ret"]}, "env 'Ant-v5' is not in the profile's envs"),
+        ({"family": "S", "target": "ppo", "baseline": "cppo-code", "envs": ["Hopper-v5"],
+          "measures": ["retrun"]}, "unknown measure 'retrun'"),
+        ({"family": "S", "target": "ppo", "baseline": "cppo-code", "envs": ["Hopper-v5"],
+          "measures": ["drop"]}, "drop needs a disturbance"),
+        ({"family": "S", "target": "ppo", "baseline": "cppo-code", "envs": ["Hopper-v5"],
+          "measures": ["final_ret"], "disturbances": ["fgsm"]}, "'fgsm' is not evaluated"),
+        ({"family": "S", "kind": "trend", "cells": ["ppo"], "envs": ["Hopper-v5"],
+          "measures": ["norm_drop"]}, "at least two ordered cells"),
+        ({"family": "S", "kind": "paper", "target": "ppo", "baseline": "ppo",
+          "envs": ["Hopper-v5"], "measures": ["best_ret_mean"]}, "baseline must be paper:"),
+        ({"family": "S", "kind": "spearman", "cells": ["ppo"], "x": "vfr", "envs": ["Hopper-v5"],
+          "measures": ["norm_drop"]}, "x must be a measure"),
+        ({"family": "S", "kind": "anova", "envs": ["Hopper-v5"], "measures": ["final_ret"]},
+         "kind must be one of"),
+        ({"family": "S", "target": "ppo", "baseline": "cppo-code", "envs": ["Hopper-v5"],
+          "measures": ["final_ret"], "seeds": 3}, "unknown key"),
+    ],
+)  # fmt: skip
+def test_a_wrong_row_spec_is_refused_naming_what_is_wrong(spec, message):
+    with pytest.raises(ValueError, match=message):
+        plan_of(spec)
+
+
+def test_the_primary_family_must_be_one_test_and_the_margin_a_fraction():
+    row = {"family": "primary", "target": "cppo-code", "baseline": "ppo", "envs": list(ENVS),
+           "measures": ["final_ret"]}  # fmt: skip
+    with pytest.raises(ValueError, match="must be one test; the plan gives it 2"):
+        plan_of(row)
+    with pytest.raises(ValueError, match=r"margin must be a number in \(0, 1\)"):
+        plan_of({**row, "pooled": True}, margin=10)
+
+
+def test_env_algos_and_job_order_shape_the_grid():
+    base = {
+        "algos": ["ppo", "cppo-code", "ppo-gamma0.999"],
+        "envs": ["Hopper-v5", "Swimmer-v5"],
+        "seeds": [0, 1],
+        "total_steps": 8000,
+        "variants": {"ppo-gamma0.999": {"algo": "ppo", "overrides": {"gamma": 0.999}}},
+        "env_algos": {"Hopper-v5": ["cppo-code", "ppo"]},
+        "job_order": "seed",
+    }
+    prof = parse_profile(base)
+    keys = [j.key for j in prof.jobs()]
+    assert keys == [
+        "cppo-code/Hopper-v5/seed0", "ppo/Hopper-v5/seed0",
+        "ppo/Swimmer-v5/seed0", "cppo-code/Swimmer-v5/seed0", "ppo-gamma0.999/Swimmer-v5/seed0",
+        "cppo-code/Hopper-v5/seed1", "ppo/Hopper-v5/seed1",
+        "ppo/Swimmer-v5/seed1", "cppo-code/Swimmer-v5/seed1", "ppo-gamma0.999/Swimmer-v5/seed1",
+    ]  # fmt: skip
+    by_env = parse_profile({**base, "job_order": "env"}).jobs()
+    assert [j.env_id for j in by_env] == ["Hopper-v5"] * 4 + ["Swimmer-v5"] * 6
+    with pytest.raises(ValueError, match="job_order must be one of"):
+        parse_profile({**base, "job_order": "random"})
+    with pytest.raises(ValueError, match="'trpo', which is not in algos"):
+        parse_profile({**base, "env_algos": {"Hopper-v5": ["trpo"]}})
+    with pytest.raises(ValueError, match=r"trained on no env"):
+        parse_profile({**base, "env_algos": {"Hopper-v5": ["ppo"], "Swimmer-v5": ["ppo"]}})
+
+
+def test_the_study_profiles_parse_and_their_plans_have_the_declared_families():
+    rest = load_profile("paper-rest")
+    assert len(rest.jobs()) == 100 and rest.job_order == "seed"
+    # Seed by seed, the primary cells first within a seed: every prefix of whole seeds is
+    # balanced, and the first jobs of a seed are the primary's.
+    first = [j.key for j in rest.jobs()[:6]]
+    assert all(k.split("/")[0] in ("cppo-code", "ppo") for k in first)
+    assert all(k.endswith("seed0") for k in first)
+    counts = pd.Series([r.family for r in rest.plan.rows]).value_counts().to_dict()
+    assert counts == {
+        "S2 robustness where the term acts": 48,
+        "S3 Swimmer, the CVaR term at a matched discount": 26,
+        "S4 Swimmer, the discount": 16,
+        "S1 return per task": 12,
+        "S5 the paper's numbers": 8,
+        "S6 dose": 4,
+        "primary": 1,
+    }
+    (primary,) = [r for r in rest.plan.rows if r.family == "primary"]
+    assert primary.envs == ("Ant-v5", "HalfCheetah-v5", "Walker2d-v5")
+    assert (primary.target, primary.baseline, primary.metric) == ("cppo-code", "ppo", "final_ret")
+    # The authors' per-env settings, and their discounts: matched (0.99) on the three primary
+    # tasks, 0.999 on Swimmer; the variants change the discount only.
+    from paper_repro.config import CPPO_CODE_ENV_DEFAULTS, make_config
+
+    for j in rest.jobs():
+        cfg = make_config(j.algo, {**j.overrides, "env_id": j.env_id, "seed": j.seed})
+        swimmer_cppo = j.label == "cppo-code" and j.env_id == "Swimmer-v5"
+        want = 0.999 if j.label == "ppo-gamma0.999" or swimmer_cppo else 0.99
+        assert cfg.gamma == want, j.key
+        if j.algo == "cppo-code":
+            authors = CPPO_CODE_ENV_DEFAULTS[j.env_id.split("-")[0]]
+            for k, v in authors.items():
+                if k != "gamma":
+                    assert getattr(cfg, k) == v, (j.key, k)
+        assert cfg.total_steps == 3_000_000 and cfg.seed in range(10)
+    assert (PROFILES_DIR / "paper-rest.toml").is_file()
+
+
+def test_planned_rows_on_the_shipped_study_are_its_own_analysis():
+    """The paper-hopper plan written as planned rows gives that study's registered rows, number
+    for number: the generic plan code is the code the study was analysed with."""
+    results = PROFILES_DIR.parent / "results" / "paper-hopper"
+    best, none = R.load_best(results), R.load_eval(results, "none")
+    robust = pd.concat(
+        [T.robustness_table(R.load_eval(results, d), none) for d in C.PAPER_HOPPER_DISTURBANCES],
+        ignore_index=True,
+    )
+    rows = tuple(
+        PlannedRow(
+            f, "paper" if b.startswith("paper:") else "compare", t, b, ("Hopper-v5",), d, m, h
+        )
+        for f, t, b, d, m, h in C.paper_hopper_plan()
+    )
+    got = planned_claims(Plan(0.1, rows), {"best": best, "robust": robust}, n_boot=500)
+    want = C.paper_hopper_claims(best, robust, n_boot=500)
+    want = want[want["family"].isin({r.family for r in rows})].reset_index(drop=True)
+    # The numbers and verdicts; the labels (claim, its text, the paper's emphasis) are the
+    # study notebook's own wording.
+    cols = [c for c in want.columns if c not in ("claim", "section", "statement", "paper_emphasis")]
+    pd.testing.assert_frame_equal(got[cols], want[cols], check_dtype=False)
+
+
+def test_trend_and_spearman_rows_decide_by_p_and_the_claimed_sign():
+    rng = np.random.default_rng(0)
+    cells = ["zero", "low", "high"]
+    rows = []
+    for level, cell in enumerate(cells):
+        for seed in range(8):
+            v = 0.5 - 0.1 * level + rng.normal(0, 0.02)
+            rows.append(
+                {"algo": cell, "env_id": "Hopper-v5", "seed": seed, "run_dir": f"{cell}{seed}",
+                 "norm_drop": v, "vfr_mc_099": 100 * v + rng.normal(0, 0.5)}
+            )  # fmt: skip
+    frame = pd.DataFrame(rows)
+    plan = Plan(
+        0.1,
+        (
+            PlannedRow("primary", "trend", "", "", ("Hopper-v5",), "none", "norm_drop", False, tuple(cells)),
+            PlannedRow("S", "spearman", "", "", ("Hopper-v5",), "none", "norm_drop", True, tuple(cells), "vfr_mc_099"),
+            PlannedRow("S", "spearman", "", "", ("Hopper-v5",), "none", "norm_drop", False, tuple(cells), "vfr_mc_099"),
+        ),
+    )  # fmt: skip
+    out = planned_claims(
+        plan, {"best": frame, "robust": frame.iloc[0:0], "norm_drop": frame, "risk": frame}
+    )
+    trend, pos, neg = out.to_dict("records")
+    assert trend["verdict"] == "holds" and trend["rho"] < -0.9  # falls with the level
+    assert (trend["target"], trend["baseline"]) == ("high", "zero")
+    assert trend["effect"] == pytest.approx(
+        np.quantile(frame.loc[frame.algo == "high", "norm_drop"], [0.5]).item() - 0.5, abs=0.05
+    )
+    assert pos["verdict"] == "holds" and neg["verdict"] == "does not hold" and pos["rho"] > 0.9
+    assert math.isfinite(pos["p_value"]) and pos["p_value"] < 1e-3
