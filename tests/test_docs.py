@@ -315,7 +315,7 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
     ]
 
 
-def test_the_findings_end_with_the_studys_primary_verdict_when_its_figures_are_there(tmp_path):
+def test_the_findings_begin_with_the_studys_answer_when_its_figures_are_there(tmp_path):
     import shutil
 
     from paper_repro.frontdoor import (
@@ -335,8 +335,10 @@ def test_the_findings_end_with_the_studys_primary_verdict_when_its_figures_are_t
     (figures / STUDY_FIGURES).mkdir()
     summary = {"finished_runs": {"ppo": 7, "trpo": 5}, "primary_sentence": "**Primary**: x."}
     (figures / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
-    last = findings_block(figures).splitlines()[-1]
-    assert last.startswith("- **At the paper's budget** (Hopper, 10 seeds x 3M steps")
-    assert last.endswith("(gamma 0.999)? 12 of 60 runs. **Primary**: x.")
-    assert "(docs/results.md#at-the-papers-budget-hopper)" in last
+    lines = findings_block(figures).splitlines()
+    # The answer at the paper's budget comes first, then lite's detail.
+    assert lines[0].startswith("**At the paper's budget** (Hopper, 10 seeds x 3M steps, 12 of 60")
+    assert "(docs/results.md#at-the-papers-budget-hopper)" in lines[0]
+    assert lines[1] == "- **Primary**: x."  # a summary without the effect: its sentence alone
+    assert any(line.startswith("**On the lite grid**") for line in lines[2:])
     assert "## At the paper's budget: Hopper" in (REPO / "docs" / "results.md").read_text()

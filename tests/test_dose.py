@@ -101,20 +101,26 @@ def test_normalised_drop_averages_the_four_grids_and_skips_incomplete_runs():
     assert out["run_dir"].tolist() == ["a"] and out["norm_drop"].item() == pytest.approx(0.25)
 
 
-def test_pick_doses_takes_the_nearest_share_on_a_log_scale_each_setting_once():
+def test_pick_doses_takes_rising_settings_nearest_the_targets_on_a_log_scale():
     summary = pd.DataFrame(
         {
-            "algo": ["n5", "n6", "n7", "n8", "n9"],
-            "nu_delay": [0.5, 0.6, 0.7, 0.8, 0.9],
+            "algo": ["n35", "n375", "n4", "n45", "n5", "n6", "n7"],
+            "nu_delay": [0.35, 0.375, 0.4, 0.45, 0.5, 0.6, 0.7],
             "cvar_clip_ratio": 0.027, "delay": 0.002, "beta": 2500.0, "gamma": 0.999,
-            "penalised": [0.0, 0.004, 0.025, 0.09, 0.5],
+            "penalised_frac_last": [0.0075, 0.0134, 0.0529, 0.1022, 0.1434, 0.2346, 0.319],
+            # the final policy's share: noisy, not monotone in nu_delay
+            "penalised": [0.0, 0.0002, 0.0781, 0.0713, 0.1495, 0.2298, 0.4083],
         }
     )  # fmt: skip
     picked = D.pick_doses(summary)
-    # 2 %: 0.025 (log distance 0.22) beats 0.004 (1.6); 10 %: 0.09; 30 %: 0.5 (0.51 against
-    # 0.09's 1.2, which is taken).
-    assert picked["algo"].tolist() == ["n7", "n8", "n9"]
+    # 2 %: 0.0134 (log distance 0.40) beats 0.0529 (0.97); 10 %: 0.1022 (0.02); 30 %: 0.319
+    # (0.06) beats 0.2346 (0.25). Summed: the smallest of all 35 rising triples.
+    assert picked["algo"].tolist() == ["n375", "n45", "n7"]
     assert picked["target"].tolist() == [0.02, 0.10, 0.30]
+    # On the final-policy share, a greedy nearest-per-target rule would give n45 for 2 % and
+    # n4 for 10 %, the same dose twice in reverse order; rising settings cannot.
+    by_final = D.pick_doses(summary, measure="penalised")
+    assert by_final["nu_delay"].is_monotonic_increasing and by_final["algo"].is_unique
     with pytest.raises(ValueError, match="fewer settings than targets"):
         D.pick_doses(summary.head(2))
     with pytest.raises(ValueError, match="no finished runs"):
@@ -260,12 +266,12 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
         tmp_path / "results" / "tiny-dose", algos=tuple(DOSE_LEVELS), envs=("Hopper-v5",),
         seeds=(0, 1, 2, 3), unfinished=None, config_of=config_of,
     )  # fmt: skip
-    runs = pd.read_csv(results / "eval" / "none.csv")[["algo", "env_id", "seed", "run_dir"]]
-    dose = runs.assign(
-        dose=[DOSE_LEVELS.index(a) * 0.05 for a in runs["algo"]], capped=0.0,
-        penalty_over_std=0.1, epochs=5, policy_sha256="none",
-    )  # fmt: skip
-    dose.to_csv(results / D.DOSE_FILE, index=False)
+    # The dose is read from training: each cppo-code run logs penalised_frac, rising by level.
+    for label in DOSE_LEVELS[1:]:
+        for prog_path in (results / "runs" / label).glob("*/seed*/progress.csv"):
+            prog = pd.read_csv(prog_path)
+            prog["penalised_frac"] = 0.05 * DOSE_LEVELS.index(label)
+            prog.to_csv(prog_path, index=False)
     cells = json.dumps(DOSE_LEVELS)
     plan = {
         "name": "tiny-dose", "algos": DOSE_LEVELS, "envs": ["Hopper-v5"], "seeds": [0, 1, 2, 3],
@@ -305,3 +311,20 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
     assert claims.loc[claims["family"] == "S5", "verdict"].item() == "holds"  # more dose, less drop
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"dose_hopper.{ext}").stat().st_size > 0
+
+
+def test_the_activity_table_gives_each_cells_range_over_its_runs():
+    act = pd.DataFrame(
+        {
+            "algo": ["a", "a", "a", "b"],
+            "dose": [0.0, 0.004, 0.008, 0.1],
+            "capped": [math.nan, 0.5, 1.0, 1.0],
+            "penalty_over_std": [0.0, 0.04, 0.09, 2.0],
+        }
+    )
+    table = D.dose_activity_table(act).set_index("cell")
+    assert table.loc["a", "steps penalised"] == "0.00%-0.80% (median 0.40%)"
+    assert table.loc["a", "none penalised"] == 1 and table.loc["a", "runs"] == 3
+    assert table.loc["a", "at the cap"] == "75%"
+    assert table.loc["a", "penalty / advantage std"] == "0.04-0.09"  # penalised runs only
+    assert table.loc["b", "steps penalised"] == "10.00%-10.00% (median 10.00%)"

@@ -236,3 +236,41 @@ def test_calibrate_equivalence_reports_every_task_seed_count_and_ratio():
     cal = C.calibrate_equivalence(best, seeds=(5,), n_pairs=40, n_boot=200)
     assert cal["ratio"].tolist() == list(C.EQUIVALENCE_CALIBRATION_RATIOS)
     assert (cal["equivalent"] <= 1).all() and cal.loc[cal["ratio"] == 1.3, "equivalent"].item() == 0
+
+
+def test_the_claims_table_and_the_study_reading_show_the_effect_and_its_equivalence():
+    from paper_repro.frontdoor import _study_reading
+
+    row = {c: math.nan for c in C.CLAIM_COLUMNS}
+    row.update(
+        section="5.2", claim="return", env="Hopper-v5", disturbance="none", metric="final_ret",
+        better="higher", target="a", baseline="b", n_target=10, n_baseline=10, verdict="undecided",
+        verdict_text="undecided at 10 seeds", effect_kind="ratio", effect=0.025, effect_lo=-0.03,
+        effect_hi=0.09, effect_lo90=-0.024, effect_hi90=0.081, margin=0.1, p_equiv=0.01,
+        equivalence="equivalent", equivalence_corrected="equivalent",
+    )  # fmt: skip
+    md = C.claims_markdown(pd.DataFrame([row]))
+    assert "+2.5% [-3.0%, +9.0%] (ratio)" in md
+    assert "[-2.4%, +8.1%] in ±10%: equivalent" in md
+    # The study read in words from its summary's rows: robustness as the paper compares it
+    # (2 disturbed returns hold, no drop), the range of the term's effect on the drops.
+    rows = []
+    for fam, t, b in (("S3 robustness", "cppo-code", "ppo"), ("S2 robustness", "cppo-code", "p9")):
+        for d, v in (("mass", "holds"), ("noise", "holds"), ("fgsm", "undecided")):
+            for m in ("ret_disturbed", "drop"):
+                rows.append(
+                    {"family": fam, "target": t, "baseline": b, "disturbance": d, "metric": m,
+                     "verdict_corrected": v if m == "ret_disturbed" else "undecided",
+                     "effect_lo90": -0.12 if d == "mass" else -0.05, "effect_hi90": 0.07,
+                     "equivalence_corrected": "not shown", "p_value": 0.5}
+                )  # fmt: skip
+    text = "\n".join(
+        _study_reading({"rows": rows, "undisturbed": {"cppo-code": 3000, "ppo": 2200}})
+    )
+    assert (
+        "a higher return under 2 of 6 disturbances" in text
+        and "(undisturbed: 3000 against 2200)" in text
+    )
+    assert "a smaller drop under 0 of 6" in text
+    assert "within -12% to +7% of the undisturbed return" in text and "none is shown" in text
+    assert _study_reading({}) == []

@@ -200,3 +200,38 @@ def test_trend_and_spearman_rows_decide_by_p_and_the_claimed_sign():
     )
     assert pos["verdict"] == "holds" and neg["verdict"] == "does not hold" and pos["rho"] > 0.9
     assert math.isfinite(pos["p_value"]) and pos["p_value"] < 1e-3
+
+
+def test_the_dose_study_trains_the_pilots_picks_and_its_plan_orders_them_by_dose():
+    import json
+
+    repo = PROFILES_DIR.parent
+    prof = load_profile("dose-hopper")
+    picked = json.loads((repo / "figures" / "dose_pilot_summary.json").read_text())["picked"]
+    by_target = {round(p["target"], 2): p for p in picked}
+    for label, target in (
+        ("cppo-code-dose02", 0.02),
+        ("cppo-code-dose10", 0.1),
+        ("cppo-code-dose30", 0.3),
+    ):
+        assert prof.base_algo(label) == "cppo-code"
+        assert prof.variants[label].overrides == {"nu_delay": by_target[target]["nu_delay"]}
+    assert prof.variants["ppo-gamma0.999"].overrides == {"gamma": 0.999}
+    (primary,) = [r for r in prof.plan.rows if r.family == "primary"]
+    assert primary.kind == "trend" and primary.metric == "norm_drop"
+    assert primary.cells == ("ppo-gamma0.999", "cppo-code", "cppo-code-dose02",
+                             "cppo-code-dose10", "cppo-code-dose30")  # fmt: skip
+    # The levels rise with nu_delay (the authors' cppo-code is 0.3) and all run at gamma 0.999.
+    from paper_repro.config import make_config
+
+    cfgs = {
+        j.label: make_config(j.algo, {**j.overrides, "env_id": j.env_id, "seed": j.seed})
+        for j in prof.jobs()
+        if j.seed == 0
+    }
+    nus = [cfgs[c].nu_delay for c in primary.cells[1:]]
+    assert nus == sorted(nus) and nus[0] == 0.3 and len(set(nus)) == 4
+    assert {c.gamma for c in cfgs.values()} == {0.999}
+    assert len(prof.jobs()) == 50 and prof.seeds == tuple(range(10))
+    # Seed by seed: the five levels of seed k before any run of seed k + 1.
+    assert [j.seed for j in prof.jobs()] == sorted(j.seed for j in prof.jobs())

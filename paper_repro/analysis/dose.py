@@ -1,12 +1,14 @@
 """The dose of the authors' CVaR term, and the response to it (profiles dose-pilot, dose-hopper).
 
-The *dose* of a ``cppo-code`` run is how much its CVaR penalty acts on its final policy: the
-share of steps whose advantage the penalty lowers, on fresh epochs of the final actor and critic
-with the run's last nu and lambda (:func:`paper_repro.evaluate.penalty_activity`), beside how
-large the penalty is against the advantages' spread and how many of the penalised steps are held
-at the cap. A run without the term (PPO) has dose 0. The pilot picks the settings that give the
-study its dose levels (:func:`pick_doses`); the study asks whether the robustness drop falls as
-the dose rises (:func:`dose_response`).
+The *dose* of a ``cppo-code`` run is how much its CVaR penalty acts: the share of steps whose
+advantage the penalty lowers. Two readings: over training, the mean share over the last 10 % of
+its epochs (progress.csv's ``penalised_frac``; :func:`training_dose`, the studies' dose), and on
+its final policy, from fresh epochs of the final actor and critic with the run's last nu and
+lambda (:func:`run_dose`, :func:`paper_repro.evaluate.penalty_activity`), which also gives how
+large the penalty is against the advantages' spread and how many penalised steps are held at
+the cap (the only reading for runs trained before the column). A run without the term (PPO) has
+dose 0. The pilot picks the settings that give the study its dose levels (:func:`pick_doses`);
+the study asks whether the robustness drop falls as the dose rises (:func:`dose_response`).
 """
 
 from __future__ import annotations
@@ -244,29 +246,64 @@ def pilot_summary(table: pd.DataFrame) -> pd.DataFrame:
 
 DOSE_TARGETS = (0.02, 0.10, 0.30)  # shares of penalised steps the study's three levels aim at
 SHARE_FLOOR = 1e-4  # a share of 0 counts as this on the log scale (never nearest to a target)
+PICK_MEASURE = "penalised_frac_last"  # the pilot's dose: the share over its last 10 % of epochs
 
 
-def pick_doses(summary: pd.DataFrame, targets: Sequence[float] = DOSE_TARGETS) -> pd.DataFrame:
-    """The pilot's rule: for each target share, the setting whose median final-policy share
-    (``penalised``) is nearest to it on a log scale, each setting used once (targets in
-    increasing order; ties to the smaller nu_delay). Columns ``target, algo, penalised,
-    distance`` plus the knobs."""
+def pick_doses(
+    summary: pd.DataFrame, targets: Sequence[float] = DOSE_TARGETS, measure: str = PICK_MEASURE
+) -> pd.DataFrame:
+    """The pilot's rule: one setting per target share, the settings rising with nu_delay as the
+    targets rise (the study's levels are ordered), chosen to minimise the summed distance on a
+    log scale between each target and its setting's median ``measure`` (by default the share of
+    steps penalised over the last 10 % of training epochs); ties to the smaller nu_delays.
+    Columns ``target, algo, <measure>, distance`` plus the knobs."""
+    from itertools import combinations
+
     if summary.empty:
         raise ValueError("the pilot has no finished runs to pick from")
-    left = summary.copy()
-    left["log_share"] = np.log(np.maximum(left["penalised"].to_numpy(float), SHARE_FLOOR))
+    targets = sorted(targets)
+    if len(summary) < len(targets):
+        raise ValueError(f"the pilot has fewer settings than targets ({len(targets)})")
+    ordered = summary.sort_values("nu_delay", kind="stable").reset_index(drop=True)
+    logs = np.log(np.maximum(ordered[measure].to_numpy(float), SHARE_FLOOR))
+    goal = np.log(np.asarray(targets, float))
+    best = min(
+        combinations(range(len(ordered)), len(targets)),
+        key=lambda idx: (float(np.abs(logs[list(idx)] - goal).sum()), idx),
+    )
+    out = ordered.iloc[list(best)].copy()
+    out.insert(0, "target", targets)
+    out["distance"] = np.abs(logs[list(best)] - goal)
+    cols = ["target", "algo", measure, "distance", *KNOBS]
+    return out[cols + [c for c in out.columns if c not in cols]].reset_index(drop=True)
+
+
+def training_dose(results: str | os.PathLike, final_fraction: float = 0.1) -> pd.DataFrame:
+    """The dose of every finished run over training: the mean of progress.csv's
+    ``penalised_frac`` (the share of an epoch's steps whose advantage the penalty lowered) over
+    the last ``final_fraction`` of its epochs; 0 for a run of an algorithm without the
+    penalty, NaN for a run trained before the column was logged. Columns of
+    :data:`DOSE_COLUMNS` (``capped`` and ``penalty_over_std`` NaN: they need fresh epochs,
+    :func:`run_dose`)."""
+    from paper_repro.evaluate import PENALTY_ALGOS
+
+    results = Path(results)
+    runs = list_runs(results)
     rows = []
-    for t in sorted(targets):
-        if left.empty:
-            raise ValueError(f"the pilot has fewer settings than targets ({len(targets)})")
-        d = (left["log_share"] - math.log(t)).abs()
-        left = left.assign(distance=d).sort_values(["distance", "nu_delay"], kind="stable")
-        best = left.iloc[0]
-        rows.append({"target": t, **best.drop(["log_share"]).to_dict()})
-        left = left.iloc[1:]
-    cols = ["target", "algo", "penalised", "distance", *KNOBS]
-    out = pd.DataFrame(rows)
-    return out[cols + [c for c in out.columns if c not in cols]]
+    for r in runs[runs["done"]].itertuples():
+        dose = 0.0
+        if r.base_algo in PENALTY_ALGOS:
+            prog = read_run_progress(results / r.run_dir / "progress.csv", r.epochs)
+            last = max(1, math.ceil(final_fraction * len(prog)))
+            dose = math.nan  # trained before penalised_frac was logged
+            if "penalised_frac" in prog:
+                frac = pd.to_numeric(prog["penalised_frac"], errors="coerce")
+                dose = float(frac.tail(last).mean())
+        rows.append(
+            {"algo": r.algo, "env_id": r.env_id, "seed": r.seed, "run_dir": r.run_dir,
+             "dose": dose, "capped": math.nan, "penalty_over_std": math.nan}
+        )  # fmt: skip
+    return pd.DataFrame(rows, columns=DOSE_COLUMNS)
 
 
 # -- the dose-response study ---------------------------------------------------------------------
