@@ -205,9 +205,8 @@ def env_family(env_id: str) -> str:
 
 
 def _coerce(name: str, typ: Any, raw: Any) -> Any:
-    """Turn a --set value (string from the CLI, or a Python value) into the field's type."""
-    if isinstance(typ, str):
-        typ = eval(typ, vars(typing) | {"tuple": tuple})  # annotations are strings (PEP 563)
+    """Turn a --set value (string from the CLI, or a Python value) into the field's type
+    (``typ`` resolved by :func:`typing.get_type_hints`: the annotations are strings)."""
     origin = typing.get_origin(typ)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(typ) if a is not type(None)]
@@ -244,12 +243,16 @@ def _coerce(name: str, typ: Any, raw: Any) -> Any:
             value = int(float(raw)) if isinstance(raw, str) and "e" in raw.lower() else int(raw)
             return value
         if typ is float:
-            return float(raw)
-        if typ is str:
+            value = float(raw)
+        elif typ is str:
             return str(raw)
-    except (TypeError, ValueError) as err:
+        else:
+            return raw
+    except (TypeError, ValueError, OverflowError) as err:
         raise ValueError(f"{name} must be of type {typ.__name__}; got {raw!r}") from err
-    return raw
+    if not math.isfinite(value):  # NaN or inf: it would also never compare equal on resume
+        raise ValueError(f"{name} must be finite; got {raw!r}")
+    return value
 
 
 # The algorithms with a CVaR constraint: alpha and the other CVaR settings are theirs.
@@ -295,7 +298,8 @@ def make_config(algo: str, overrides: dict[str, Any] | None = None) -> BaseConfi
             + "; ".join(_unknown_key_hint(algo, k, fields) for k in unknown)
             + f"; allowed: {', '.join(sorted(fields))}"
         )
-    values = {k: _coerce(k, fields[k].type, v) for k, v in overrides.items()}
+    hints = typing.get_type_hints(cls)
+    values = {k: _coerce(k, hints[k], v) for k, v in overrides.items()}
     if algo == "cppo-code":
         family_defaults = CPPO_CODE_ENV_DEFAULTS.get(
             env_family(values.get("env_id", cls.env_id)), {}

@@ -94,6 +94,9 @@ COLUMNS = [
     "ret_max",
     "ret_cvar",
     "len_mean",
+    "config_sha256",
+    "policy_sha256",
+    "policy_steps",
 ]
 RISK_COLUMNS = [
     "run_dir",
@@ -107,7 +110,14 @@ RISK_COLUMNS = [
     "vfr_critic",
     "vfr_mc",
     "vfr_mc_099",
+    "config_sha256",
+    "policy_sha256",
+    "policy_steps",
 ]
+# What a row was computed from (:func:`run_identity`): a row whose run folder no longer holds
+# that config and that policy file (retrained, trained on, or another algorithm) is recomputed,
+# never kept.
+IDENTITY_COLUMNS = ("config_sha256", "policy_sha256", "policy_steps")
 # The discount of the vfr_mc_099 column, the same for every run whatever gamma it trained with:
 # returns-to-go are a property of the episodes, so VFRs of runs trained at different discounts
 # are only comparable at one gamma (vfr_mc uses each run's own).
@@ -128,6 +138,30 @@ ATTACK_STEPS = 10
 
 
 # -- loading ----------------------------------------------------------------------------------
+def run_identity(run_dir: str | Path, policy: str = "final") -> dict[str, Any]:
+    """What an evaluation of ``run_dir``'s ``policy`` is computed from (:data:`IDENTITY_COLUMNS`):
+    the first 16 hex digits of the sha256 of its ``config.json`` and of its policy file, and the
+    environment steps the policy had trained for (from the policy file's epoch)."""
+    import hashlib
+
+    from paper_repro.train import load_policy
+
+    run = Path(run_dir)
+    path = run / f"policy_{policy}.safetensors"
+    _, cfg, info = load_policy(path)
+    # The policy that collected epoch e has been updated e times (the final one: every epoch).
+    steps = int(info.get("epoch", cfg.epochs)) * cfg.steps_per_epoch
+    return {
+        "config_sha256": hashlib.sha256((run / "config.json").read_bytes()).hexdigest()[:16],
+        "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+        "policy_steps": int(steps),
+    }
+
+
+def _same_identity(row: dict, ident: dict[str, Any]) -> bool:
+    return all(str(row.get(k)) == str(v) for k, v in ident.items())
+
+
 def load_agent(
     run_dir: str | Path, policy: str = "final"
 ) -> tuple[GaussianActor, Critic, BaseConfig]:
@@ -349,8 +383,9 @@ def _level_key(x: float) -> float:
 
 
 def _resolve_run(run_dir: str, root: Path) -> str:
-    """A stored ``run_dir`` (relative to ``root``, or absolute in tables of older versions)."""
-    return os.path.normpath(os.path.join(os.path.abspath(root), str(run_dir)))
+    """A stored ``run_dir`` (relative to ``root``, or absolute in tables of older versions) as
+    the folder it is: symbolic links resolved, so two paths to one run are one key."""
+    return os.path.realpath(os.path.join(os.path.realpath(root), str(run_dir)))
 
 
 def _row_key(row: dict, root: Path) -> tuple:
@@ -375,7 +410,7 @@ _REQUIRED = {
     kind: tuple(c for c in cols if c not in _OPTIONAL)
     for kind, cols in (("eval", COLUMNS), ("risk", RISK_COLUMNS))
 }
-_INTEGER = ("seed", "episodes", "eval_seed")
+_INTEGER = ("seed", "episodes", "eval_seed", "policy_steps")
 _REDO = "delete it and run again (its rows are recomputed exactly)"
 
 
@@ -479,7 +514,7 @@ def evaluate_runs(
     plans: list[tuple[str, list[float]]] = []
     for r in run_dirs:
         actor, critic, cfg = load_agent(r, policy)
-        agents[r] = (actor, critic, cfg)
+        agents[r] = (actor, critic, cfg, run_identity(r, policy))
         if disturbance in MASS_DISTURBANCES:
             probe = make_env(cfg.env_id)
             try:
@@ -544,6 +579,14 @@ def _evaluate_locked(
     root: Path,
 ) -> pd.DataFrame:
     all_rows = _read_existing(out_path) if out_path is not None else []
+    # Rows of this call's runs computed from other files than the folders hold now: dropped.
+    current = {(_resolve_run(r, root), policy): agents[r][3] for r, _ in plans}
+    all_rows = [
+        row
+        for row in all_rows
+        if (ident := current.get((_resolve_run(row["run_dir"], root), str(row["policy"])))) is None
+        or _same_identity(row, ident)
+    ]
     done: dict[tuple, dict] = {}
     for row in all_rows:  # a row stored twice (by an older version) counts once
         done.setdefault(_row_key(row, root), row)
@@ -558,7 +601,7 @@ def _evaluate_locked(
     result: list[dict] = []
     try:
         for r, lv in plans:
-            actor, critic, cfg = agents[r]
+            actor, critic, cfg, ident = agents[r]
             envs: list[gym.Env] | None = None
             try:
                 for level in lv:
@@ -596,6 +639,7 @@ def _evaluate_locked(
                         else math.nan
                     )
                     row.update(_summary(batch.returns, batch.lengths, alpha))
+                    row.update(ident)
                     row = {c: row.get(c) for c in COLUMNS}
                     result.append(row)
                     all_rows.append(row)
@@ -693,7 +737,7 @@ def policy_risk_stats(
     run_dirs = [str(r) for r in run_dirs]
     if not run_dirs:
         raise ValueError("no run folders given")
-    agents = {r: load_agent(r, policy) for r in run_dirs}
+    agents = {r: (*load_agent(r, policy), run_identity(r, policy)) for r in run_dirs}
     out_path = Path(out) if out is not None else None
     root = _default_root(root, out_path)
     with _table_lock(out_path):
@@ -736,7 +780,7 @@ def _risk_rows(
         bar = tqdm(total=len(run_dirs), unit="run", desc="risk stats")
     try:
         for r in run_dirs:
-            actor, critic, cfg = agents[r]
+            actor, critic, cfg, ident = agents[r]
             envs = _make_envs(cfg, int(episodes))
             try:
                 torch.set_num_threads(1)
@@ -760,6 +804,7 @@ def _risk_rows(
                     "vfr_critic": vfr_critic,
                     "vfr_mc": vfr_mc,
                     "vfr_mc_099": monte_carlo_vfr(batch, COMMON_GAMMA, cfg.max_ep_len),
+                    **ident,
                 }
             )
             if bar is not None:

@@ -17,6 +17,7 @@ import errno
 import json
 import os
 import signal
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -40,16 +41,32 @@ class CorruptFile(ValueError):
 
 
 # -- fault injection ----------------------------------------------------------------------------
-# The fault-injection tests (tests/test_faults.py) set PAPER_REPRO_FAULT=<log file>[:<n>]: every
-# file-write boundary of every process appends one line to the log, and the n-th boundary
-# SIGKILLs the whole process group there. Unset (always, outside those tests), it costs nothing.
+# FOR THE TEST SUITE ONLY. The fault-injection tests (tests/test_faults.py) set
+# PAPER_REPRO_FAULT=<log file>[:<n>] together with PAPER_REPRO_FAULT_ARMED=<FAULT_ARM_TOKEN>:
+# every file-write boundary of every process then appends one line to the log, and the n-th
+# boundary SIGKILLs the whole process group there. Without the arming variable (always, outside
+# those tests) the hook does nothing but say once that it is ignored, so a stray
+# PAPER_REPRO_FAULT in a user's environment can neither write a file nor kill a process.
 FAULT_ENV = "PAPER_REPRO_FAULT"
+FAULT_ARM_ENV = "PAPER_REPRO_FAULT_ARMED"
+FAULT_ARM_TOKEN = "tests-only: kill my process group at a write boundary"
+_fault_warned = False
 
 
 def fault_point(label: str) -> None:
     """A file-write boundary (``label``: what is about to happen or has just happened)."""
+    global _fault_warned
     spec = os.environ.get(FAULT_ENV)
     if not spec:
+        return
+    if os.environ.get(FAULT_ARM_ENV) != FAULT_ARM_TOKEN:
+        if not _fault_warned:
+            _fault_warned = True
+            print(
+                f"paper-repro: warning: {FAULT_ENV} is set but not armed; it is for the test "
+                "suite's fault injection only and is ignored",
+                file=sys.stderr,
+            )
         return
     import fcntl
 
@@ -87,6 +104,11 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
         else:
             os.replace(tmp_path, path)
             fault_point(f"renamed {path.name}")
+    except OSError as err:
+        tmp_path.unlink(missing_ok=True)
+        if err.filename is None:  # a full disk says so without naming the file it was writing
+            raise OSError(err.errno, f"{err.strerror} (writing {path})", str(path)) from err
+        raise
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise

@@ -46,6 +46,7 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -149,6 +150,20 @@ def _spec_hash(f: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _computed_from(table: Any, run_dir: Path, policy: str) -> bool:
+    """Whether every row of a run's table was computed from the config and policy file its
+    folder holds now (:func:`paper_repro.evaluate.run_identity`)."""
+    from paper_repro.evaluate import IDENTITY_COLUMNS, run_identity
+
+    if any(c not in table for c in IDENTITY_COLUMNS):
+        return False
+    try:
+        ident = run_identity(run_dir, policy)
+    except (OSError, ValueError):
+        return False
+    return all((table[c].astype(str) == str(v)).all() for c, v in ident.items())
+
+
 def _table_is_current(ev_dir: Path, f: dict[str, Any], env_id: str, made: dict[str, str]) -> bool:
     """Whether a run's per-run table ``f`` on disk is already the one its spec asks for, so a
     changed evaluation redoes only the tables that changed. ``made``: the spec hashes the run's
@@ -164,6 +179,8 @@ def _table_is_current(ev_dir: Path, f: dict[str, Any], env_id: str, made: dict[s
     except CorruptFile:
         return False
     if table is None or len(table) != _expected_rows(f["spec"], f["kind"], env_id):
+        return False
+    if not _computed_from(table, ev_dir.parent, f["spec"]["policy"]):
         return False
     if f["file"] in made:
         return made[f["file"]] == _spec_hash(f)
@@ -519,12 +536,30 @@ def _error_text(err: BaseException) -> str:
     cause = getattr(err, "cause", None)
     if isinstance(cause, BaseException):
         err = cause
-    if isinstance(err, cf.process.BrokenProcessPool):
+    died = isinstance(err, BrokenProcessPool) or type(err).__name__ in RAY_WORKER_DIED
+    if died:
         return (
             "the worker process died (killed, or out of memory) while running this job; "
             "run the sweep again to resume it"
         )
     return f"{type(err).__name__}: {err}"
+
+
+def _damaged_run(run_dir: Path) -> str | None:
+    """One line naming the damaged or missing file of a finished run, or None if sound
+    (:func:`paper_repro.train.check_finished_run`)."""
+    from paper_repro.train import check_finished_run
+
+    try:
+        check_finished_run(run_dir)
+    except (CorruptFile, FileNotFoundError, ValueError) as err:
+        return str(err)
+    return None
+
+
+# Ray's errors for a task whose worker process died (ray.exceptions; named, so that this module
+# needs no Ray to import).
+RAY_WORKER_DIED = ("WorkerCrashedError", "NodeDiedError", "LocalRayletDiedError")
 
 
 WORKERS_LOCK = ".sweep-workers.lock"  # held (shared) by every live worker of a sweep
@@ -753,6 +788,40 @@ def make_portable(results: str | Path) -> list[Path]:
                 d.pop(key)
                 write_json_atomic(marker, d)
                 changed.append(marker)
+    return changed
+
+
+def stamp_identity(results: str | Path) -> list[Path]:
+    """Give the tables of a results folder made before rows carried what they were computed
+    from (:data:`paper_repro.evaluate.IDENTITY_COLUMNS`) those columns, from the config and
+    policy files each row's run folder holds now; every other value stays as it is. Only for
+    tables known to match their folders (the shipped results, or a study's runs copied in from
+    the checkout that made them); a sweep never calls it. Returns the files it changed."""
+    from paper_repro.evaluate import IDENTITY_COLUMNS, run_identity
+
+    results = Path(results)
+    changed = []
+    tables = (
+        sorted(results.glob("runs/**/eval/*.csv"))
+        + sorted(results.glob("runs/**/eval/cache/*.csv"))
+        + sorted(results.glob("eval/*.csv"))
+        + ([results / "risk.csv"] if (results / "risk.csv").is_file() else [])
+    )
+    known: dict[tuple[str, str], dict[str, Any]] = {}
+    for table in tables:
+        df = read_table(table)
+        if "run_dir" not in df.columns or set(IDENTITY_COLUMNS) <= set(df.columns):
+            continue
+        idents = []
+        for run_dir, policy in zip(df["run_dir"], df["policy"], strict=True):
+            key = (str(run_dir), str(policy))
+            if key not in known:
+                known[key] = run_identity(results / str(run_dir), str(policy))
+            idents.append(known[key])
+        for c in IDENTITY_COLUMNS:
+            df[c] = [i[c] for i in idents]
+        write_table_atomic(table, df)
+        changed.append(table)
     return changed
 
 
@@ -1066,7 +1135,7 @@ def _run_sweep(
                     result = fut.result()
                     error = None
                 except Exception as err:  # recorded; the other jobs go on
-                    broken |= isinstance(err, cf.process.BrokenProcessPool)
+                    broken |= isinstance(err, BrokenProcessPool)
                     error = err
                 per_key = (
                     result["members"]
@@ -1152,6 +1221,13 @@ def _run_sweep(
             ex.close()
 
     merge()
+    for key, e in entries.items():  # the summary counts only runs whose files are sound
+        if e["state"] == "evaluated" and not by_key[key].reference:
+            problem = _damaged_run(results / e["run_dir"])
+            if problem:
+                e["state"], e["error"] = "failed", problem
+                log_event("failed", id=key, stage="check", error=problem)
+                say(f"FAILED check {key}: {problem}")
     save_manifest()
     failed = [k for k, e in entries.items() if e["state"] == "failed"]
     incomplete = {

@@ -237,6 +237,26 @@ def load_policy(path: str | Path) -> tuple[dict[str, torch.Tensor], BaseConfig, 
     return tensors, config_from_dict(json.loads(meta["config"])), json.loads(meta.get("info", "{}"))
 
 
+def check_finished_run(run_dir: str | Path) -> None:
+    """The files a finished run's evaluation and analysis read, each checked: ``config.json``
+    and ``done.json`` parse, ``progress.csv`` has exactly the epochs ``done.json`` says, and
+    ``policy_final.safetensors`` loads. Raises :class:`~paper_repro.io.CorruptFile` naming the
+    first damaged file (or FileNotFoundError for a missing one)."""
+    from paper_repro.io import read_json
+
+    run = Path(run_dir)
+    fix = "restore it (e.g. from git), or delete the run folder and retrain it"
+    for name in ("config.json", "done.json", "progress.csv", "policy_final.safetensors"):
+        if not (run / name).is_file():
+            raise FileNotFoundError(f"{run / name}: missing from a finished run; {fix}")
+    read_json(run / "config.json", fix=fix)
+    done = read_json(run / "done.json", fix=fix)
+    if not isinstance(done, dict) or "epochs" not in done:
+        raise CorruptFile(run / "done.json", "not a run's done record (no epochs)", fix)
+    read_progress(run / "progress.csv", int(done["epochs"]))
+    load_policy(run / "policy_final.safetensors")
+
+
 def build_algorithm(cfg: BaseConfig, spec) -> Algorithm:
     torch.manual_seed(cfg.seed)  # network initialisation
     return ALGORITHMS[cfg.algo](cfg, spec)

@@ -2,7 +2,8 @@
 of ``train``, ``evaluate`` or a sweep, then run again, must end with exactly the files of an
 uninterrupted run: byte for byte, up to wall times (which are not meant to be byte-stable).
 
-The boundaries come from ``paper_repro.io.fault_point``: with ``PAPER_REPRO_FAULT=<log>`` every
+The boundaries come from ``paper_repro.io.fault_point``: with ``PAPER_REPRO_FAULT=<log>`` (and
+the arming variable that only these tests set) every
 process appends one line per boundary (a temporary file created, written, renamed onto its
 target; a checkpoint renamed; a sweep-log line appended), and with ``<log>:<n>`` the n-th
 boundary kills the process group there. A first, uninterrupted run lists the boundaries; each
@@ -22,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from paper_repro.io import FAULT_ENV
+from paper_repro.io import FAULT_ARM_ENV, FAULT_ARM_TOKEN, FAULT_ENV
 from paper_repro.train import TIMING_COLUMNS
 
 TESTS = Path(__file__).resolve().parent
@@ -42,8 +43,10 @@ def run_cli(args: list[str], cwd: Path, fault: str | None) -> subprocess.Complet
     hits it and its workers, never pytest)."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(REPO)])}
     env.pop(FAULT_ENV, None)
+    env.pop(FAULT_ARM_ENV, None)
     if fault is not None:
         env[FAULT_ENV] = fault
+        env[FAULT_ARM_ENV] = FAULT_ARM_TOKEN  # the hook fires only when the suite arms it
     return subprocess.run(
         [sys.executable, "-m", "paper_repro.cli", *args],
         cwd=cwd,

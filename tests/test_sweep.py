@@ -521,6 +521,39 @@ def test_interrupted_local_sweep_resumes_to_the_results_of_an_uninterrupted_ray_
         pd.testing.assert_frame_equal(ta[k], tb[k], check_exact=True)
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray instance at a time (see pyproject addopts)
+def test_ray_records_a_failed_and_a_killed_job_and_the_others_go_on(tmp_path, monkeypatch):
+    """Ray's failure path: a job that raises and a worker that is killed are recorded as failed
+    with their reason, the other job is evaluated, and the sweep exits 1 listing both (it once
+    died with AttributeError at the first failure, leaving the manifest all pending)."""
+    flag = tmp_path / "kill-once"
+    flag.write_text("")
+    monkeypatch.setenv(KILL_FLAG_VAR, str(flag))
+    tests = str(Path(__file__).resolve().parent)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")]))
+    prof = {
+        "name": "ray-faults",
+        "algos": ["ppo"],
+        "envs": ["test_sweep:KillOnce-v0", "test_sweep:AlwaysNaN-v0", "toy_envs:PointTarget-v0"],
+        "seeds": [0],
+        "total_steps": 1000,
+        "overrides": {"steps_per_epoch": 200, "num_envs": 2, "checkpoint_every": 1, "hidden": [8]},
+        "evaluate": {"episodes": 2, "none": {}},
+    }
+    path = write_profile(tmp_path, prof)
+    out = sweep(path, executor="ray", jobs=2, results=tmp_path / "res", progress=False)
+    assert not out.ok and sorted(out.failed) == sorted(
+        f"ppo/{e}/seed0" for e in prof["envs"][:2]
+    )
+    jobs = {j["env_id"]: j for j in manifest(tmp_path / "res")["jobs"]}
+    killed, nan, point = (jobs[e] for e in prof["envs"])
+    assert killed["state"] == "failed" and "worker process died" in killed["error"]
+    assert nan["state"] == "failed" and "TrainingDiverged" in nan["error"]
+    assert point["state"] == "evaluated"
+    events = [e for e in sweep_log(tmp_path / "res") if e["event"] == "failed"]
+    assert {e["id"] for e in events} == set(out.failed)
+
+
 def test_failed_and_killed_jobs_are_recorded_and_the_others_go_on(tmp_path, monkeypatch):
     flag = tmp_path / "kill-once"
     flag.write_text("")

@@ -161,7 +161,11 @@ def read_run_progress(path: Path, epochs: int | None) -> pd.DataFrame:
     """A run's ``progress.csv`` as a frame, checked: epochs 0, 1, ... in order, no row cut
     short, and for a finished run (``epochs`` from its config) exactly that many rows, so a
     damaged file stops the analysis naming it instead of changing a table's numbers."""
-    df = read_table(path)
+    try:
+        df = read_table(path)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as err:
+        kind = "empty" if isinstance(err, pd.errors.EmptyDataError) else "not a readable CSV"
+        raise CorruptFile(path, kind, _RUN_FILE_FIX) from None
     problem = None
     if list(df.columns[:2]) != ["epoch", "total_steps"]:
         problem = "not a progress file"
@@ -483,6 +487,60 @@ def available_disturbances(results: str | os.PathLike) -> list[str]:
     return [d for d in DISTURBANCES if d in have] + sorted(have - set(DISTURBANCES))
 
 
+def read_merged_table(results: str | os.PathLike, name: str, kind: str = "eval") -> pd.DataFrame:
+    """A merged table of a results folder (``eval/<disturbance>.csv``, or ``risk.csv`` with
+    ``kind="risk"``), checked as the per-run tables are: columns, complete last line, every
+    required field, integer columns (:func:`paper_repro.evaluate.read_eval_table`); then against
+    the runs it merges: every run the manifest counts as evaluated has rows, and a run whose own
+    table is there (``<run>/eval/<name>.<policy>.csv``) has exactly its rows, value for value.
+    A cut or edited table raises :class:`~paper_repro.io.CorruptFile` naming it and the command
+    that rebuilds it (the sweep merges the per-run tables again)."""
+    from paper_repro.evaluate import read_eval_table
+
+    results = Path(results)
+    path = results / ("risk.csv" if kind == "risk" else f"eval/{name}.csv")
+    fix = (
+        f"rebuild it with `paper-repro sweep --profile {profile_name(results, results.name)}`"
+        " (it merges the runs' own tables again)"
+    )
+    try:
+        df = read_eval_table(path, kind)
+    except CorruptFile as err:
+        raise CorruptFile(path, err.problem, fix) from None
+    evaluated = [
+        j["run_dir"] for j in load_manifest(results).get("jobs", []) if j["state"] == "evaluated"
+    ]
+    groups = df.groupby("run_dir", sort=False).groups if len(df) else {}
+    last = df["run_dir"].iloc[-1] if len(df) else None
+    for run_dir in evaluated:
+        if run_dir not in groups:
+            raise CorruptFile(
+                path, f"no rows for {run_dir}, which the manifest counts as evaluated", fix
+            )
+        part = df.loc[groups[run_dir]]
+        for policy, rows in part.groupby("policy", sort=False):
+            own = results / run_dir / "eval" / f"{name}.{policy}.csv"
+            if not own.is_file():
+                continue
+            # Counting lines is enough to see rows cut off; the values of the last run, where a
+            # cut file ends, are compared exactly (the merged rows carry the cell's label and
+            # the folder relative to these results, the run's own table its own).
+            if own.read_bytes().count(b"\n") - 1 != len(rows):
+                raise CorruptFile(
+                    path, f"its rows of {run_dir} are not that run's own table's", fix
+                )
+            if run_dir == last:
+                mine = read_eval_table(own, kind)
+                cols = [c for c in mine.columns if c not in ("algo", "run_dir")]
+                if not np.array_equal(
+                    mine[cols].to_numpy(dtype=str), rows[cols].to_numpy(dtype=str)
+                ):
+                    raise CorruptFile(
+                        path, f"its rows of {run_dir} differ from that run's own table", fix
+                    )
+    return df
+
+
 def load_eval(
     results: str | os.PathLike,
     disturbance: str,
@@ -490,7 +548,8 @@ def load_eval(
     algos: Sequence[str] | None = None,
     policy: str | None = "final",
 ) -> pd.DataFrame:
-    """The merged evaluation table ``<results>/eval/<disturbance>.csv`` (evaluate.COLUMNS).
+    """The merged evaluation table ``<results>/eval/<disturbance>.csv`` (evaluate.COLUMNS),
+    checked (:func:`read_merged_table`).
 
     One row per (run, policy, level), ``ret_mean`` the mean return over its episodes. An empty
     frame (with the columns) if the sweep made no such table. ``policy`` selects the evaluated
@@ -501,7 +560,7 @@ def load_eval(
     p = Path(results) / "eval" / f"{disturbance}.csv"
     if not p.is_file():
         return pd.DataFrame(columns=COLUMNS)
-    df = read_table(p)
+    df = read_merged_table(results, disturbance)
     df = _pick_policy(df, policy, p.name)
     return order_rows(filter_runs(df, envs, algos), extra=["level"])
 
@@ -513,11 +572,12 @@ def load_risk(
     policy: str | None = "final",
 ) -> pd.DataFrame:
     """``<results>/risk.csv``: per run ``ret_mean``, ``ret_cvar`` (-CVaR of -return, the mean of
-    the worst 10 % at alpha 0.9) and the two VFR estimates. Empty (with columns) if absent."""
+    the worst 10 % at alpha 0.9) and the two VFR estimates, checked (:func:`read_merged_table`).
+    Empty (with columns) if absent."""
     from paper_repro.evaluate import RISK_COLUMNS
 
     p = Path(results) / "risk.csv"
     if not p.is_file():
         return pd.DataFrame(columns=RISK_COLUMNS)
-    df = _pick_policy(read_table(p), policy, p.name)
+    df = _pick_policy(read_merged_table(results, "risk", "risk"), policy, p.name)
     return order_rows(filter_runs(df, envs, algos))
