@@ -219,7 +219,13 @@ def _sweep_dry_run(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from paper_repro.report import build_report
 
-    pages = build_report(args.notebooks_dir, args.out, figures_dir=args.figures_dir)
+    pages = build_report(
+        args.notebooks_dir,
+        args.out,
+        figures_dir=args.figures_dir,
+        show_inputs=args.show_inputs,
+        api=not args.no_api,
+    )
     errors = [p.name for p in pages if p.errors]
     print(f"{args.out}/index.html: {len(pages)} notebooks; open it in a browser")
     if errors:
@@ -584,6 +590,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="summaries and figures of notebooks that do not name their figures folder",
     )
+    rp.add_argument(
+        "--show-inputs", action="store_true", help="show the code cells (hidden by default)"
+    )
+    rp.add_argument("--no-api", action="store_true", help="leave out the API reference (pdoc)")
     rp.set_defaults(func=_report)
     for command in sub.choices.values():  # --debug also after the command's name
         command.add_argument(
@@ -598,8 +608,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run a command. Every error is one line on stderr (what went wrong, the file it concerns
     and what to do), exit code 2; ``--debug`` lets the traceback through instead."""
+    import os
     import warnings
 
+    # An env of one's own ("my_tasks:PointOnALine-v0") is imported from the working directory,
+    # as `python -m` would find it (the console script's path holds only its bin folder).
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
     args = build_parser().parse_args(argv)
     if getattr(args, "debug", False):
         return args.func(args)

@@ -11,6 +11,8 @@ Gymnasium, so the defaults are the ``-v5`` tasks (see README, "Deviations").
 
 from __future__ import annotations
 
+import re
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,18 +22,43 @@ import numpy as np
 PAPER_ENVS = ("Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Swimmer-v5", "Hopper-v5")
 
 
+OLD_MUJOCO = re.compile(
+    r"(Ant|HalfCheetah|Hopper|Humanoid|HumanoidStandup|Reacher|Swimmer|Walker2d)-v[0-3]"
+)
+
+
+def check_runnable(env_id: str) -> None:
+    """ValueError for the MuJoCo ids Gymnasium 1.x still lists but cannot run (-v3 and older
+    need mujoco-py; gymnasium's own error is an ImportError with terminal colour codes)."""
+    old = OLD_MUJOCO.fullmatch(env_id)
+    if old:
+        raise ValueError(
+            f"environment {env_id!r} needs mujoco-py and the old MuJoCo binaries, which "
+            f"Gymnasium 1.x no longer runs; use {old.group(1)}-v5 (the paper's -v3 tasks as "
+            "today's MuJoCo runs them; docs/method.md, Deviations)"
+        )
+
+
 def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
     """``gymnasium.make`` with errors that say what is wrong and what is allowed.
 
     Accepts every id ``gymnasium.make`` accepts, including ``"module:EnvName-vN"``. Observation and
     action spaces must both be ``Box`` (continuous control).
     """
+    check_runnable(env_id)
     try:
-        env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # a version note, said above
+            env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
     except gym.error.Error as err:
         raise ValueError(_unknown_env(env_id, str(err))) from err
     except ModuleNotFoundError as err:
-        raise ValueError(f"environment {env_id!r}: cannot import its module ({err})") from err
+        hint = (
+            "; run from the folder that holds it, or put that folder on PYTHONPATH"
+            if ":" in env_id
+            else ""
+        )
+        raise ValueError(f"environment {env_id!r}: cannot import its module ({err}){hint}") from err
     for what, space in (("observation", env.observation_space), ("action", env.action_space)):
         if not isinstance(space, gym.spaces.Box):
             env.close()
@@ -51,6 +78,7 @@ def registered_spec(env_id: str) -> gym.envs.registration.EnvSpec:
     """
     import importlib
 
+    check_runnable(env_id)
     name = env_id
     if ":" in env_id:
         module, name = env_id.split(":", 1)

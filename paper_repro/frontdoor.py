@@ -183,10 +183,34 @@ def _caption(figures: Path) -> str:
     return ", ".join(bits)
 
 
+# Families of rows added after the grid ran (exploratory), counted apart from the paper's claims.
+EXPLORATORY_FAMILY_PREFIXES = ("return_smoothed:",)
+
+
+def _smoothed_line(claims: pd.DataFrame) -> list[str]:
+    """The exploratory rows on the best 10-epoch mean return: how many are decided, and what
+    the pooled comparisons of the authors' CPPO say."""
+    rows = claims[claims["claim"] == "return_smoothed"]
+    if rows.empty:
+        return []
+    decided = rows[rows["final"].isin([HOLDS, FAILS])]
+    pooled = rows[(rows["env"] == "all") & (rows["target"] == "cppo-code")]
+    names = [f"`{r['baseline']}` {r['poi']:.2f}" for r in pooled.to_dict("records")]
+    return [
+        "- **On a stable best-policy measure** (the best 10-epoch mean return; exploratory, "
+        f"a family per comparison): {len(decided)} of {len(rows)} rows decided after the "
+        "correction" + (f"; `cppo-code` over all tasks against {_names(names)}." if names else ".")
+    ]
+
+
 def _questions(figures: Path) -> str:
     """How many questions the claims asked, and what the correction leaves of the answers."""
     summary = json.loads(_read(figures, CLAIMS_SUMMARY).read_text())
-    families = summary.get("families")
+    families = [
+        f
+        for f in summary.get("families") or []
+        if not str(f["family"]).startswith(EXPLORATORY_FAMILY_PREFIXES)
+    ]
     if not families:
         return ""
     rows = sum(f["rows"] for f in families)
@@ -371,6 +395,7 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
             f"task, both VFR estimates): {'; '.join(parts)}."
         )
     lines += _equivalence_line(claims)
+    lines += _smoothed_line(claims)
     lines += _ablation_lines(figures, claims)
     return "\n".join(lines)
 
@@ -409,6 +434,11 @@ def _study_lines(figures: Path) -> list[str]:
     else:
         lines.append(f"- {summary.get('primary_sentence', '')}")
     return lines + _study_reading(summary)
+
+
+def _pct(x: float) -> str:
+    """A relative effect in whole percent with its sign; 0 without a sign."""
+    return "0%" if abs(x) < 0.005 else f"{x:+.0%}"
 
 
 def _row(
@@ -485,8 +515,8 @@ def _study_reading(summary: Mapping[str, Any]) -> list[str]:
         out.append(
             "- **The lead over PPO** of the authors' code as they ran it (`cppo-code-bug`: their "
             "whole-buffer bug, one env copy): on final return it beats `ppo` "
-            f"({bug_final['effect']:+.0%}, P = {bug_final['poi']:.2f}), but the same code at "
-            f"PPO's discount does not ({low_final['effect']:+.0%}, P = {low_final['poi']:.2f}): "
+            f"({_pct(bug_final['effect'])}, P = {bug_final['poi']:.2f}), but the same code at "
+            f"PPO's discount does not ({_pct(low_final['effect'])}, P = {low_final['poi']:.2f}): "
             "the lead is the discount. On the best 10-epoch mean return it is "
             f"{bug_smooth['verdict_corrected']} (P = {bug_smooth['poi']:.2f}), on the paper's "
             f"best-policy maximum it is below (P = {bug_best['poi']:.2f}) because that maximum "

@@ -127,6 +127,9 @@ def run_notebook(path: Path, parameters: dict, out_dir: Path | None = None) -> P
         cwd=str(path.parent),
         progress_bar=False,
         kernel_name="python3",
+        # The kernel's start-up warning ("running over TCP without encryption": a local kernel
+        # on loopback) would print once per notebook; errors still show.
+        extra_arguments=["--IPKernelApp.log_level=ERROR"],
     )
     return out
 

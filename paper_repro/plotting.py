@@ -29,13 +29,14 @@ ALGO_COLORS = {
     "vpg": "#7f7f7f",
     "trpo": "#1f77b4",
     "ppo": "#2ca02c",
-    "ppo-gamma0.999": "#00441b",
+    "ppo-gamma0.999": "#17becf",  # teal: PPO's other discount, apart from its green
     "pg-cmdp": "#9467bd",
     "pg-cmdp-code": "#c5b0d5",
     "cppo": "#d62728",
     "cppo-tuned": "#8c1a1a",
     "cppo-code": "#ff7f0e",
-    "cppo-code-gamma0.99": "#fdbf6f",
+    "cppo-code-gamma0.99": "#8c564b",  # brown: the authors' CPPO at the other discount
+    "cppo-code-bug": "#e377c2",
 }
 ALGO_LABELS = {
     "vpg": "VPG",
@@ -51,7 +52,7 @@ ALGO_LABELS = {
     "cppo-code-bug": "CPPO (authors' code, whole-buffer bug)",
 }
 # Labels without a fixed colour (other variants) get one of these, by a stable hash of the name.
-_FALLBACK_COLORS = ("#17becf", "#bcbd22", "#e377c2", "#8c564b", "#393b79", "#637939", "#843c39")
+_FALLBACK_COLORS = ("#bcbd22", "#393b79", "#637939", "#843c39", "#5254a3", "#8ca252", "#ad494a")
 
 
 def algo_color(label: str) -> str:

@@ -342,8 +342,8 @@ def load_profile(name_or_path: str | Path) -> Profile:
     path = profile_path(name_or_path)
     if not path.is_file():
         raise FileNotFoundError(
-            f"no profile {str(name_or_path)!r} (looked for {path}); "
-            f"available: {', '.join(available_profiles()) or 'none'}"
+            f"no profile {str(name_or_path)!r}{did_you_mean(str(name_or_path), available_profiles())}"
+            f" (looked for {path}); available: {', '.join(available_profiles()) or 'none'}"
         )
     try:
         data = tomllib.loads(path.read_text())

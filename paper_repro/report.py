@@ -83,6 +83,11 @@ def _runs_line(s: dict[str, Any]) -> str:
     return ", ".join(bits[:3])
 
 
+KNOWN_VERDICTS = (
+    "holds", "does not hold", "suggestive: holds", "suggestive: does not hold", "undecided",
+)  # fmt: skip
+
+
 def summary_line(name: str, summary: dict[str, Any]) -> str:
     """One line from a notebook's ``<name>_summary.json``: its verdict where it has one (the
     counts of verdicts, violations of a theorem, the selected configuration), else what made
@@ -94,10 +99,11 @@ def summary_line(name: str, summary: dict[str, Any]) -> str:
         where = s.get("caption") or ", ".join(
             str(x) for x in (s.get("parameters", {}).get("profile"), s.get("seeds")) if x
         )
-        return (
-            f"{n} comparisons: {c.get('holds', 0)} hold, {c.get('does not hold', 0)} do not, "
-            f"{c.get('undecided', 0)} undecided ({where})"
-        )
+        parts = [f"{c.get('holds', 0)} hold", f"{c.get('does not hold', 0)} do not hold"]
+        parts += [f"{v} {k}" for k, v in c.items() if k.startswith("suggestive")]
+        parts += [f"{c.get('undecided', 0)} undecided"]
+        parts += [f"{v} {k}" for k, v in c.items() if k not in KNOWN_VERDICTS]
+        return f"{n} comparisons: {', '.join(parts)} ({where})"
     if name.startswith("theory_"):
         return _theory_line(s)
     if "best_algo_ours" in s:
@@ -158,14 +164,43 @@ def _figures_dir(nb: Any, default: Path | None) -> Path | None:
     return Path(figures) if figures else default
 
 
-def _render(nb: Any, title: str) -> str:
+MATHJAX = "mathjax"  # the report's own copy of MathJax 2.7 (jupyter-server-mathjax's files)
+STUB_JS = "js/none.js"  # stands in for the CDN scripts a page does not need (require.js, mermaid)
+
+
+def _copy_mathjax(out: Path) -> None:
+    """MathJax into ``out/mathjax`` (once), and the empty stand-in script: the pages load
+    nothing from the network, so their math renders offline."""
+    import shutil
+
+    import jupyter_server_mathjax
+
+    if not (out / MATHJAX / "MathJax.js").is_file():
+        src = Path(jupyter_server_mathjax.__file__).parent / "static"
+        shutil.copytree(src, out / MATHJAX, dirs_exist_ok=True)
+    if not (out / STUB_JS).is_file():
+        write_text_atomic(out / STUB_JS, "/* not needed offline */\n")
+
+
+def _render(nb: Any, title: str, depth: int = 0, show_inputs: bool = False) -> str:
+    """One notebook as a page: inputs hidden unless ``show_inputs`` (a page reads like a paper
+    section), every script local (``depth``: the page's folder level below the report's)."""
     from nbconvert import HTMLExporter
 
-    exporter = HTMLExporter(template_name="lab")
+    up = "../" * depth
+    exporter = HTMLExporter(
+        template_name="lab",
+        exclude_input=not show_inputs,
+        exclude_input_prompt=True,
+        exclude_output_prompt=True,
+        mathjax_url=f"{up}{MATHJAX}/MathJax.js?config=TeX-AMS-MML_HTMLorMML-full,Safe",
+        require_js_url=f"{up}{STUB_JS}",
+        mermaid_js_url=f"{up}{STUB_JS}",
+    )
     body, _ = exporter.from_notebook_node(nb, resources={"metadata": {"name": title}})
     back = (
         '<nav style="padding:0.6em 1em;font-family:sans-serif">'
-        '<a href="index.html">&larr; all notebooks</a></nav>'
+        f'<a href="{up}index.html">&larr; all notebooks</a></nav>'
     )
     return re.sub(r"(<body[^>]*>)", r"\1" + back, body, count=1)
 
@@ -175,18 +210,55 @@ def _order(paths: list[Path]) -> list[Path]:
     return sorted(paths, key=lambda p: (not p.stem.startswith("theory"), p.stem))
 
 
+def _groups(src: Path) -> list[tuple[str, Path]]:
+    """The folders of executed notebooks under ``src``, studies first: each profile's own
+    folder (``src/<profile>/``, what ``paper-repro figures`` runs for the paper-budget and dose
+    studies), in :data:`paper_repro.notebooks.PROFILE_FIGURES`' order then by name, and then
+    ``src`` itself (the main profile)."""
+    from paper_repro.notebooks import PROFILE_FIGURES
+
+    subs = [d for d in sorted(src.iterdir()) if d.is_dir() and any(d.glob("*.ipynb"))]
+    order = {name: i for i, name in enumerate(PROFILE_FIGURES)}
+    subs.sort(key=lambda d: (order.get(d.name, len(order)), d.name))
+    return [(d.name, d) for d in subs] + ([("", src)] if any(src.glob("*.ipynb")) else [])
+
+
+def _profile_heading(profile: str, pages: list[Page]) -> str:
+    """A section's heading: the profile and its description (from its profile file)."""
+    from paper_repro.profiles import load_profile
+
+    if not profile:
+        named = {
+            p.line.rsplit("(profile ", 1)[-1].split(",")[0] for p in pages if "(profile " in p.line
+        }
+        profile = next(iter(sorted(named)), "the main profile")
+    try:
+        description = load_profile(profile).description
+    except (FileNotFoundError, ValueError):
+        description = ""
+    return f"Profile {profile}" + (f": {description}" if description else "")
+
+
 def build_report(
     notebooks_dir: str | os.PathLike = BUILD,
     out: str | os.PathLike = REPORT,
     figures_dir: str | os.PathLike | None = None,
+    show_inputs: bool = False,
+    api: bool = True,
 ) -> list[Page]:
     """Render the executed notebooks of ``notebooks_dir`` into ``out``; returns the pages.
 
     Args:
-        notebooks_dir: executed notebooks (``paper-repro figures`` writes them).
-        out: the report folder: ``index.html``, ``<name>.html`` per notebook, ``thumbs/``.
+        notebooks_dir: executed notebooks (``paper-repro figures`` writes them; the studies'
+            in a folder per profile, ``<notebooks_dir>/<profile>/``).
+        out: the report folder: ``index.html`` (the notebooks grouped by profile, the studies
+            first), a page per notebook (``<profile>/<name>.html`` for a study's), ``thumbs/``,
+            and a local MathJax (no page loads anything from the network).
         figures_dir: where to look for summaries and headline figures when a notebook does not
             name its figures folder (a notebook run without papermill parameters).
+        show_inputs: show the code cells (hidden by default: a page reads like a section).
+        api: also write the API reference of the package (``api/``, by pdoc, from the
+            docstrings), linked from the index.
 
     Raises:
         FileNotFoundError: ``notebooks_dir`` holds no executed notebook.
@@ -194,60 +266,119 @@ def build_report(
     import nbformat
 
     src, out = Path(notebooks_dir), Path(out)
-    paths = _order(list(src.glob("*.ipynb"))) if src.is_dir() else []
-    if not paths:
+    groups = _groups(src) if src.is_dir() else []
+    if not groups:
         raise FileNotFoundError(
             f"no executed notebooks in {src}: run `make figures` (or `paper-repro figures`) "
             "first, or name their folder with --notebooks-dir"
         )
+    _copy_mathjax(out)
     known = {p.stem for p in NOTEBOOKS.glob("*.ipynb")}
-    pages = []
-    for path in paths:
-        nb = nbformat.read(path, as_version=4)
-        name = path.stem
-        title = _first_heading(nb) or name
-        figures = _figures_dir(nb, Path(figures_dir) if figures_dir is not None else None)
-        summary: dict[str, Any] = {}
-        if figures is not None and (figures / f"{name}_summary.json").is_file():
-            summary = json.loads((figures / f"{name}_summary.json").read_text())
-        thumb = None
-        headline = figures / f"{name}.png" if figures is not None else None
-        image = (
-            headline.read_bytes() if headline is not None and headline.is_file() else None
-        ) or _first_image(nb)
-        if image is not None:
-            thumb = f"thumbs/{name}.png"
-            atomic_write(out / thumb, lambda p, b=image: p.write_bytes(b))
-        page = f"{name}.html"
-        write_text_atomic(out / page, _render(nb, title))
-        quick = bool(summary.get("parameters", {}).get("quick", False))
-        line = summary_line(name, summary) if summary else "no summary found"
-        if name not in known:
-            line = f"(not a notebook of this package) {line}"
-        pages.append(Page(name, title, page, thumb, line, _error_outputs(nb), quick))
-    write_text_atomic(out / "index.html", _index(pages, src))
-    return pages
+    sections: list[tuple[str, list[Page]]] = []
+    for profile, folder in groups:
+        pages = []
+        prefix = f"{profile}/" if profile else ""
+        for path in _order(list(folder.glob("*.ipynb"))):
+            nb = nbformat.read(path, as_version=4)
+            name = path.stem
+            title = (_first_heading(nb) or name).replace("`", "")
+            figures = _figures_dir(nb, Path(figures_dir) if figures_dir is not None else None)
+            summary: dict[str, Any] = {}
+            if figures is not None and (figures / f"{name}_summary.json").is_file():
+                summary = json.loads((figures / f"{name}_summary.json").read_text())
+            thumb = None
+            headline = figures / f"{name}.png" if figures is not None else None
+            image = (
+                headline.read_bytes() if headline is not None and headline.is_file() else None
+            ) or _first_image(nb)
+            if image is not None:
+                thumb = f"thumbs/{prefix}{name}.png"
+                atomic_write(out / thumb, lambda p, b=image: p.write_bytes(b))
+            page = f"{prefix}{name}.html"
+            write_text_atomic(
+                out / page, _render(nb, title, depth=1 if profile else 0, show_inputs=show_inputs)
+            )
+            quick = bool(summary.get("parameters", {}).get("quick", False))
+            line = summary_line(name, summary) if summary else "no summary found"
+            if name not in known:
+                line = f"(not a notebook of this package) {line}"
+            pages.append(Page(name, title, page, thumb, line, _error_outputs(nb), quick))
+        sections.append((_profile_heading(profile, pages), pages))
+    if api:
+        build_api_reference(out / API)
+    write_text_atomic(out / "index.html", _index(sections, src, api))
+    return [p for _, pages in sections for p in pages]
 
 
-def _index(pages: list[Page], src: Path) -> str:
-    cards = []
-    for p in pages:
-        img = (
-            f'<a href="{html.escape(p.page)}"><img src="{html.escape(p.thumbnail)}" '
-            f'alt="{html.escape(p.name)}"></a>'
-            if p.thumbnail
-            else '<div class="noimg">no figure</div>'
-        )
-        badges = ""
-        if p.quick:
-            badges += ' <span class="badge quick">quick run</span>'
-        if p.errors:
-            badges += f' <span class="badge error">{p.errors} error output(s)</span>'
-        cards.append(
-            f'<div class="card">{img}<h2><a href="{html.escape(p.page)}">'
-            f"{html.escape(p.title)}</a>{badges}</h2>"
-            f'<p class="name">{html.escape(p.name)}</p><p>{html.escape(p.line)}</p></div>'
-        )
+API = "api"  # the report's API reference folder
+
+
+def _modules() -> list[str]:
+    """Every module of the package, subpackages' included (named one by one: a package's
+    ``__all__`` would otherwise hide its modules from pdoc)."""
+    import pkgutil
+
+    import paper_repro
+
+    names = ["paper_repro"]
+    names += [m.name for m in pkgutil.walk_packages(paper_repro.__path__, "paper_repro.")]
+    return sorted(n for n in names if not n.endswith("__main__"))
+
+
+def build_api_reference(out: str | os.PathLike) -> Path:
+    """The package's API reference as static HTML (pdoc, from the docstrings) in ``out``;
+    returns its index page. Every module is imported, as pdoc documents live objects."""
+    import pdoc
+
+    out = Path(out)
+    # pdoc refuses subprocesses during import; MuJoCo's GLFW binding starts one to ask its
+    # library's version.
+    before = os.environ.get("PDOC_ALLOW_EXEC")
+    os.environ["PDOC_ALLOW_EXEC"] = "1"
+    try:
+        pdoc.render.configure(docformat="restructuredtext", footer_text="paper-repro-cppo")
+        pdoc.pdoc(*_modules(), output_directory=out)
+    finally:
+        if before is None:
+            os.environ.pop("PDOC_ALLOW_EXEC", None)
+        else:
+            os.environ["PDOC_ALLOW_EXEC"] = before
+    return out / "index.html"
+
+
+def _card(p: Page) -> str:
+    img = (
+        f'<a href="{html.escape(p.page)}"><img src="{html.escape(p.thumbnail)}" '
+        f'alt="{html.escape(p.name)}"></a>'
+        if p.thumbnail
+        else '<div class="noimg">no figure</div>'
+    )
+    badges = ""
+    if p.quick:
+        badges += ' <span class="badge quick">quick run</span>'
+    if p.errors:
+        badges += f' <span class="badge error">{p.errors} error output(s)</span>'
+    return (
+        f'<div class="card">{img}<h2><a href="{html.escape(p.page)}">'
+        f"{html.escape(p.title)}</a>{badges}</h2>"
+        f'<p class="name">{html.escape(p.name)}</p><p>{html.escape(p.line)}</p></div>'
+    )
+
+
+def _index(sections: list[tuple[str, list[Page]]], src: Path, api: bool = False) -> str:
+    n = sum(len(pages) for _, pages in sections)
+    api_link = (
+        f'<p><a href="{API}/paper_repro.html">The API reference</a> of the package (every module,'
+        " from its docstrings).</p>"
+        if api
+        else ""
+    )
+    body = "\n".join(
+        f'<h2 class="profile">{html.escape(heading)}</h2>\n<div class="grid">\n'
+        + "\n".join(_card(p) for p in pages)
+        + "\n</div>"
+        for heading, pages in sections
+    )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <title>paper-repro-cppo: the notebooks</title>
@@ -257,6 +388,7 @@ body {{ font-family: sans-serif; margin: 2em; color: #222; }}
 .card {{ border: 1px solid #ddd; border-radius: 6px; padding: 0.8em; }}
 .card img {{ width: 100%; height: 200px; object-fit: contain; background: #fafafa; }}
 .card h2 {{ font-size: 1.05em; margin: 0.5em 0 0.2em; }}
+h2.profile {{ margin-top: 1.6em; border-bottom: 1px solid #ccc; padding-bottom: 0.2em; }}
 .name {{ font-family: monospace; color: #666; margin: 0; }}
 .noimg {{ height: 200px; display: flex; align-items: center; justify-content: center;
          background: #f3f3f3; color: #888; }}
@@ -264,9 +396,10 @@ body {{ font-family: sans-serif; margin: 2em; color: #222; }}
 .quick {{ background: #b2182b; }} .error {{ background: #000; }}
 </style></head><body>
 <h1>paper-repro-cppo: the notebooks</h1>
-<p>{len(pages)} executed notebooks (each page has its outputs); from
-<code>{html.escape(src.name)}/</code>. Click a figure for its notebook.</p>
-<div class="grid">
-{chr(10).join(cards)}
-</div></body></html>
+<p>{n} executed notebooks in {len(sections)} profile(s), the studies first (each page has its
+outputs; code hidden); from <code>{html.escape(src.name)}/</code>. Click a figure for its
+notebook.</p>
+{api_link}
+{body}
+</body></html>
 """

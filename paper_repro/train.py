@@ -423,6 +423,8 @@ def _prepare_out(out: Path, cfg: BaseConfig, resume: bool) -> str:
         raise ValueError(f"--out {out} has an unreadable config.json ({err})") from err
     new = config_to_dict(cfg)
     diff = config_differences(old, cfg, ignore=RESUMABLE_DIFFERENCES)
+    if diff == ["total_steps"] and resume and (out / "done.json").exists():
+        return _extendable(out, old, cfg)
     if diff:
         details = "; ".join(f"{k}: {old.get(k)!r} there, {new.get(k)!r} now" for k in diff[:6])
         raise ValueError(
@@ -436,6 +438,39 @@ def _prepare_out(out: Path, cfg: BaseConfig, resume: bool) -> str:
             raise ValueError(f"--out {out} holds an unfinished run; pass --resume to continue it")
         return "resume"
     return "fresh"
+
+
+def _extendable(out: Path, old: dict[str, Any], cfg: BaseConfig) -> str:
+    """'extend' if the finished run in ``out`` can go on to ``cfg.total_steps`` (more steps than
+    it trained, from the checkpoint of its last epoch); ValueError saying why not otherwise."""
+    before = int(old["total_steps"])
+    if cfg.total_steps <= before:
+        raise ValueError(
+            f"--out {out} holds a finished run of {before} steps; --total-steps {cfg.total_steps} "
+            "would not extend it (give more steps, or a new --out)"
+        )
+    if not (out / CHECKPOINT).exists():
+        raise ValueError(
+            f"--out {out} holds a finished run without its checkpoint (shipped runs keep none), "
+            "so it cannot go on; retrain it with the larger --total-steps in a new --out"
+        )
+    return "extend"
+
+
+def _extend(out: Path, cfg: BaseConfig) -> None:
+    """Turn a finished run into an unfinished one of ``cfg.total_steps``: the new config, the
+    extension recorded in ``meta.json``, and the final files removed (written again at the new
+    end); training then resumes from the checkpoint of the old last epoch."""
+    old = read_json(out / "config.json")
+    meta = read_json(out / "meta.json") if (out / "meta.json").is_file() else {}
+    meta.setdefault("extended", []).append(
+        {"from_total_steps": int(old["total_steps"]), "to_total_steps": int(cfg.total_steps),
+         "git": git_commit()}
+    )  # fmt: skip
+    write_json_atomic(out / "meta.json", meta)
+    write_json_atomic(out / "config.json", config_to_dict(cfg))
+    (out / "done.json").unlink()  # first: the folder is unfinished from here on
+    (out / "policy_final.safetensors").unlink(missing_ok=True)
 
 
 @dataclass
@@ -547,7 +582,7 @@ def train_seeds(
         for out in outs:  # one training per run folder at a time
             locks.enter_context(exclusive_lock(out / TRAIN_LOCK, "another training"))
             remove_stale_tmp(out)  # killed writes of an earlier training of this folder
-        return _train_seeds_locked(
+        results = _train_seeds_locked(
             algo,
             env_id,
             seeds,
@@ -559,6 +594,10 @@ def train_seeds(
             stop_after_epochs,
             batched_critic,
         )
+        for out in outs:  # a finished folder keeps no lock file (an unfinished one may resume)
+            if (out / "done.json").is_file():
+                (out / TRAIN_LOCK).unlink(missing_ok=True)
+        return results
 
 
 def _train_seeds_locked(
@@ -588,6 +627,9 @@ def _train_seeds_locked(
             values["total_steps"] = total_steps
         cfg = make_config(algo, values)
         mode = _prepare_out(out, cfg, resume)
+        if mode == "extend":
+            _extend(out, cfg)
+            mode = "resume"
         if mode == "complete":
             results[k] = RunResult(
                 out, cfg, read_progress(out / "progress.csv"), already_complete=True

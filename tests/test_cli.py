@@ -157,3 +157,9 @@ def test_levels_are_printed_rounded():
     with pytest.raises(ValueError, match=r"has duplicates: \[0.15, 0.15\]") as err:
         parse_profile(data)
     assert "0.15000000000000002" not in str(err.value)
+
+
+def test_a_mistyped_profile_name_suggests_the_profile(capsys):
+    assert cli_main(["sweep", "--profile", "lit", "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "no profile 'lit' (did you mean 'lite'?)" in err and len(err.strip().splitlines()) == 1

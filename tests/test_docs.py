@@ -188,6 +188,31 @@ def test_the_findings_follow_a_corrected_verdict_and_the_readme_update_is_idempo
         findings_block(figures)
 
 
+def test_the_own_task_pages_commands_run_as_written_from_the_tasks_folder(tmp_path):
+    """The page's command-line block, each line as written, from the folder that holds
+    my_tasks.py and with no PYTHONPATH: the CLI finds the task's module there."""
+    import os
+    import shlex
+    import subprocess
+
+    text = (REPO / "docs" / "own-task.md").read_text()
+    module = re.findall(r"```python\n(.*?)```", text, re.S)[0]
+    (tmp_path / "my_tasks.py").write_text(module)
+    (commands,) = re.findall(r"```bash\n(.*?)```", text, re.S)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    lines = [c for c in commands.splitlines() if c.strip()]
+    assert len(lines) == 2 and all(c.startswith("paper-repro ") for c in lines)
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        # The console script, as a user types it (`python -m` would add the folder itself).
+        script = Path(sys.executable).with_name("paper-repro")
+        res = subprocess.run([str(script), *argv], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert res.returncode == 0, (line, res.stderr)
+    assert (tmp_path / "runs" / "line-cli" / "done.json").is_file()
+    assert len((tmp_path / "runs" / "line-cli-noise.csv").read_text().splitlines()) == 1 + 3
+
+
 def test_the_own_task_page_runs_as_written(tmp_path, monkeypatch):
     """docs/own-task.md's two blocks: the module that registers the task, then train, load the
     policy and act with it, run as they stand."""

@@ -247,3 +247,16 @@ def test_an_evaluation_row_is_never_kept_for_a_folder_that_holds_another_run(tmp
     best = rows[rows["policy"] == "best"]
     assert len(best) == 1 and best["policy_sha256"].item() == ident["policy_sha256"]
     assert best["ret_mean"].item() == late["ret_mean"].item() != early["ret_mean"].item()
+
+
+def test_a_finished_run_folder_keeps_no_lock_file(tmp_path):
+    from paper_repro.train import TRAIN_LOCK, train
+
+    small = {"steps_per_epoch": 400, "num_envs": 2, "max_ep_len": 50, "hidden": "8"}
+    out = tmp_path / "run"
+    train("ppo", env_id="Hopper-v5", seed=0, total_steps=1200, out=out, progress_bar=False,
+          overrides={**small, "checkpoint_every": 1}, stop_after_epochs=1)  # fmt: skip
+    assert not (out / "done.json").exists()  # unfinished: the folder may still be resumed
+    train("ppo", env_id="Hopper-v5", seed=0, total_steps=1200, out=out, progress_bar=False,
+          overrides={**small, "checkpoint_every": 1}, resume=True)  # fmt: skip
+    assert (out / "done.json").is_file() and not (out / TRAIN_LOCK).exists()

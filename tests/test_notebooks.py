@@ -213,3 +213,15 @@ def test_no_two_saves_of_a_notebook_write_one_csv(path):
         if fn == "save_table" or "data=" in args
     ]
     assert len(names) == len(set(names)), f"{path.name}: one CSV name saved twice: {names}"
+
+
+def test_running_a_notebook_prints_no_kernel_start_up_warning(tmp_path, capfd):
+    """`make figures` once printed "Kernel is running over TCP without encryption" for every
+    notebook (27 times)."""
+    run_notebook_path = NOTEBOOK_BY_NAME[FAST]
+    from paper_repro.notebooks import run_notebook
+
+    run_notebook(run_notebook_path, {"figures_dir": str(tmp_path / "f"), "quick": True},
+                 out_dir=tmp_path / "build")  # fmt: skip
+    err = capfd.readouterr().err
+    assert "without encryption" not in err and (tmp_path / "f" / f"{FAST}.png").is_file()

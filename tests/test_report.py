@@ -54,7 +54,9 @@ def report(tmp_path_factory):
         )
         == 0
     )
-    code = cli_main(["report", "--notebooks-dir", str(figures / "notebooks"), "--out", str(out)])
+    code = cli_main(
+        ["report", "--notebooks-dir", str(figures / "notebooks"), "--out", str(out), "--no-api"]
+    )
     assert code == 0
     return figures, out
 
@@ -100,7 +102,7 @@ def test_every_link_of_the_report_resolves(report):
         for link in parsed.links:
             if re.match(r"^(https?:|data:|mailto:)", link):
                 continue
-            target, _, anchor = link.partition("#")
+            target, _, anchor = link.split("?")[0].partition("#")
             file = (page.parent / target) if target else page
             assert file.is_file(), f"{page.name}: {link} does not exist"
             if anchor:
@@ -123,6 +125,91 @@ def test_every_shipped_summary_gives_a_one_line_verdict(path):
     assert line and "\n" not in line and len(line) < 400
     if "verdict_counts" in summary:
         counts = summary["verdict_counts"]
-        assert f"{sum(counts.values())} comparisons: {counts['holds']} hold" in line
+        assert f"{sum(counts.values())} comparisons: {counts.get('holds', 0)} hold" in line
     if "n_violations" in summary and name.startswith("theory_"):
         assert f"{summary['n_violations']} violations" in line
+
+
+def test_no_page_loads_anything_from_the_network(report):
+    """Offline, a page must render whole: its scripts, MathJax included, and styles are local
+    (the pages once loaded MathJax and require.js from a CDN, so the math showed as raw $)."""
+    _, out = report
+    for page in sorted(out.rglob("*.html")):
+        text = page.read_text()
+        remote = re.findall(r'<(?:script|link|img)[^>]+(?:src|href)="(https?://[^"]+)"', text)
+        assert remote == [], (page.name, remote[:3])
+        if page.name != "index.html":
+            src = re.search(r'<script src="([^"]*MathJax\.js)[^"]*"', text)
+            assert src and (page.parent / src.group(1)).is_file(), page.name
+
+
+def test_pages_hide_the_code_and_titles_show_no_backticks(report, tmp_path):
+    figures, out = report
+    nb = json.loads((figures / "notebooks" / f"{QUICK[0]}.ipynb").read_text())
+    code = next(
+        "".join(c["source"])
+        for c in nb["cells"]
+        if c["cell_type"] == "code" and "import" in "".join(c["source"])
+    )
+    line = next(x for x in code.splitlines() if x.startswith(("from ", "import ")))
+    assert line not in (out / f"{QUICK[0]}.html").read_text()
+    assert "`" not in "".join(re.findall(r"<h2>(.*?)</h2>", (out / "index.html").read_text()))
+    shown = tmp_path / "shown"
+    assert cli_main(["report", "--notebooks-dir", str(figures / "notebooks"), "--out", str(shown),
+                     "--show-inputs", "--no-api"]) == 0  # fmt: skip
+    assert html_unescape(line) in html_unescape((shown / f"{QUICK[0]}.html").read_text())
+
+
+def html_unescape(text: str) -> str:
+    import html
+
+    return html.unescape(re.sub(r"<[^>]+>", "", text))
+
+
+def test_a_studys_notebooks_are_a_section_of_their_own_before_the_main_profile(report, tmp_path):
+    """The report once listed only the main profile's notebooks, leaving out the study."""
+    import shutil
+
+    from paper_repro.report import build_report
+
+    figures, _ = report
+    src = tmp_path / "notebooks"
+    shutil.copytree(figures / "notebooks", src)
+    (src / "paper-hopper").mkdir()
+    shutil.copy(src / f"{QUICK[0]}.ipynb", src / "paper-hopper" / f"{QUICK[0]}.ipynb")
+    out = tmp_path / "site"
+    pages = build_report(src, out, api=False)
+    assert [p.page for p in pages][0] == f"paper-hopper/{QUICK[0]}.html"
+    index = (out / "index.html").read_text()
+    headings = re.findall(r'<h2 class="profile">(.*?)</h2>', index)
+    assert len(headings) == 2 and headings[0].startswith("Profile paper-hopper: ")
+    page = out / "paper-hopper" / f"{QUICK[0]}.html"
+    assert '<a href="../index.html">' in page.read_text()
+    src_js = re.search(r'<script src="([^"]*MathJax\.js)[^"]*"', page.read_text()).group(1)
+    assert (page.parent / src_js).is_file()
+
+
+def test_the_one_line_verdict_names_every_verdict_class():
+    line = summary_line(
+        "claims",
+        {"verdict_counts": {"holds": 9, "does not hold": 6, "suggestive: holds": 200,
+                            "suggestive: does not hold": 13, "undecided": 272}},
+    )  # fmt: skip
+    assert line.startswith("500 comparisons: 9 hold, 6 do not hold, 200 suggestive: holds, ")
+    assert "13 suggestive: does not hold, 272 undecided" in line
+
+
+def test_the_api_reference_documents_every_module_from_its_docstrings(tmp_path):
+    from paper_repro.report import build_api_reference
+
+    index = build_api_reference(tmp_path / "api")
+    assert index.is_file()
+    stats = (tmp_path / "api" / "paper_repro" / "analysis" / "stats.html").read_text()
+    assert "effect_interval" in stats and "TOST" in stats  # a function and its docstring
+    modules = {
+        p.stem for p in (Path(__file__).resolve().parent.parent / "paper_repro").glob("*.py")
+    }
+    pages = {p.stem for p in (tmp_path / "api" / "paper_repro").glob("*.html")}
+    assert modules - {"__init__", "__main__"} <= pages
+    remote = re.findall(r'<(?:script|link)[^>]+(?:src|href)="(https?://[^"]+)"', stats)
+    assert remote == []

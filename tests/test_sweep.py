@@ -542,9 +542,7 @@ def test_ray_records_a_failed_and_a_killed_job_and_the_others_go_on(tmp_path, mo
     }
     path = write_profile(tmp_path, prof)
     out = sweep(path, executor="ray", jobs=2, results=tmp_path / "res", progress=False)
-    assert not out.ok and sorted(out.failed) == sorted(
-        f"ppo/{e}/seed0" for e in prof["envs"][:2]
-    )
+    assert not out.ok and sorted(out.failed) == sorted(f"ppo/{e}/seed0" for e in prof["envs"][:2])
     jobs = {j["env_id"]: j for j in manifest(tmp_path / "res")["jobs"]}
     killed, nan, point = (jobs[e] for e in prof["envs"])
     assert killed["state"] == "failed" and "worker process died" in killed["error"]

@@ -518,3 +518,34 @@ def test_a_stored_config_keeps_the_time_limit_it_recorded():
     assert config_from_dict(config_to_dict(cfg)) == cfg
     stored = {**config_to_dict(cfg), "registered_max_ep_len": 300}  # registered otherwise then
     assert config_from_dict(stored).registered_max_ep_len == 300
+
+
+def test_a_finished_run_extended_to_more_steps_is_the_run_trained_that_long(tmp_path):
+    """`train --resume --total-steps N` with N above a finished run's steps goes on from its
+    last checkpoint: the numbers equal a run trained to N from the start, only total_steps may
+    differ, and meta.json records the extension."""
+    import filecmp
+
+    from paper_repro.cli import main as cli_main
+
+    base = ["train", "--algo", "cppo-code", "--env", "Hopper-v5", "--seed", "3", "--no-progress",
+            "--set", "steps_per_epoch=400", "--set", "num_envs=2", "--set", "max_ep_len=50",
+            "--set", "hidden=8"]  # fmt: skip
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert cli_main([*base, "--total-steps", "800", "--out", str(a)]) == 0
+    assert cli_main([*base, "--total-steps", "2000", "--out", str(a), "--resume"]) == 0
+    assert cli_main([*base, "--total-steps", "2000", "--out", str(b)]) == 0
+    rows = [comparable_progress(read_progress(d / "progress.csv")) for d in (a, b)]
+    assert rows[0] == rows[1] and len(rows[0]) == 5
+    for name in ("policy_final.safetensors", "policy_best.safetensors", "done.json", "config.json"):
+        assert filecmp.cmp(a / name, b / name, shallow=False), name
+    (ext,) = json.loads((a / "meta.json").read_text())["extended"]
+    assert (ext["from_total_steps"], ext["to_total_steps"]) == (800, 2000)
+    # Fewer steps, another setting, or no --resume: refused, and the run stays as it is.
+    with pytest.raises(ValueError, match="would not extend it"):
+        train("cppo-code", env_id="Hopper-v5", seed=3, total_steps=1200, out=a, resume=True,
+              progress_bar=False, overrides={"steps_per_epoch": 400, "num_envs": 2,
+                                              "max_ep_len": 50, "hidden": "8"})  # fmt: skip
+    assert cli_main([*base, "--total-steps", "2400", "--out", str(a), "--set", "gamma=0.9",
+                     "--resume"]) == 2  # fmt: skip
+    assert (a / "done.json").is_file() and json.loads((a / "done.json").read_text())["epochs"] == 5

@@ -24,7 +24,7 @@ COMPARISON_RTOL = 1e-9
 ZHANG_SOURCE = (
     "Zhang et al. (NeurIPS 2020, arXiv 2003.08938) Theorem 5: max_s {V_pi(s) - V~_{pi o nu*}(s)} "
     "<= alpha max_s max_{s^ in B(s)} D_TV(pi(.|s), pi(.|s^)), alpha = 2 [1 + gamma/(1-gamma)^2] "
-    "max|R|; as quoted in issue 17, not verified against the original (the theorem's text could "
+    "max|R|; as transcribed for this project, not verified against the original (the theorem's text could "
     "not be reached); D_TV taken as half the L1 distance, as in the CPPO paper"
 )
 
