@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import json
 import math
 import types
 import typing
@@ -460,7 +459,3 @@ def parse_set_args(pairs: list[str]) -> dict[str, str]:
         k, v = p.split("=", 1)
         out[k.strip().replace("-", "_")] = v.strip()
     return out
-
-
-def dumps(cfg: BaseConfig) -> str:
-    return json.dumps(config_to_dict(cfg), indent=2, sort_keys=True)

@@ -458,10 +458,6 @@ def _write(out: Path, rows: list[dict], columns: list[str]) -> None:
     write_table_atomic(out, pd.DataFrame(rows, columns=columns))
 
 
-def _summary(returns: np.ndarray, lengths: np.ndarray, alpha: float) -> dict:
-    return return_summary(returns, lengths, alpha)
-
-
 # -- the sweep --------------------------------------------------------------------------------
 def evaluate_runs(
     run_dirs: Sequence[str | Path],
@@ -638,7 +634,7 @@ def _evaluate_locked(
                         if disturbance in MASS_DISTURBANCES
                         else math.nan
                     )
-                    row.update(_summary(batch.returns, batch.lengths, alpha))
+                    row.update(return_summary(batch.returns, batch.lengths, alpha))
                     row.update(ident)
                     row = {c: row.get(c) for c in COLUMNS}
                     result.append(row)

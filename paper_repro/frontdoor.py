@@ -187,22 +187,6 @@ def _caption(figures: Path) -> str:
 EXPLORATORY_FAMILY_PREFIXES = ("return_smoothed:",)
 
 
-def _smoothed_line(claims: pd.DataFrame) -> list[str]:
-    """The exploratory rows on the best 10-epoch mean return: how many are decided, and what
-    the pooled comparisons of the authors' CPPO say."""
-    rows = claims[claims["claim"] == "return_smoothed"]
-    if rows.empty:
-        return []
-    decided = rows[rows["final"].isin([HOLDS, FAILS])]
-    pooled = rows[(rows["env"] == "all") & (rows["target"] == "cppo-code")]
-    names = [f"`{r['baseline']}` {r['poi']:.2f}" for r in pooled.to_dict("records")]
-    return [
-        "- **On a stable best-policy measure** (the best 10-epoch mean return; exploratory, "
-        f"a family per comparison): {len(decided)} of {len(rows)} rows decided after the "
-        "correction" + (f"; `cppo-code` over all tasks against {_names(names)}." if names else ".")
-    ]
-
-
 def _questions(figures: Path) -> str:
     """How many questions the claims asked, and what the correction leaves of the answers."""
     summary = json.loads(_read(figures, CLAIMS_SUMMARY).read_text())
@@ -219,8 +203,8 @@ def _questions(figures: Path) -> str:
     rate = summary.get("per_row_null_rate")
     null = f" (about {rows * rate:.0f} would be decided if no claim held anywhere)" if rate else ""
     return (
-        f"Of {rows} questions in {len(families)} families, {raw} are decided by the rule on "
-        f"their own{null} and {kept} after the correction."
+        f"Of {rows} questions in {len(families)} families, {raw} are decided on their own "
+        f"p{null} and {kept} after Holm's correction within each family."
     )
 
 
@@ -335,11 +319,9 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
     study = _study_lines(figures)
     lines = [*study, ""] if study else []
     lines += [
-        f"**On the lite grid** ({_caption(figures)}): ✓ holds, ✗ does not hold, (✓)/(✗) only "
-        "suggestive, ? undecided; the numbers are P(target better than baseline). A verdict "
-        "needs its 95% bootstrap interval and a rank test at p < 0.05 to agree, and then to "
-        "survive Holm's correction within its family of questions; a row decided on its own p "
-        f"alone is only suggestive. {_questions(figures)} "
+        f"**On the lite grid**, the detail ({_caption(figures)}): ✓ holds, ✗ does not hold, "
+        "(✓)/(✗) only suggestive, ? undecided (the words are defined below); the numbers are "
+        f"P(target better than baseline). {_questions(figures)} "
         f"Evidence: [the verdicts]({EVIDENCE}), [every comparison]({OVERVIEW}).",
         "",
         header,
@@ -394,8 +376,7 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
             f"- **VPG and PG-CMDP have a low VFR and stay robust** (5.3-5.4; {targets}, per "
             f"task, both VFR estimates): {'; '.join(parts)}."
         )
-    lines += _equivalence_line(claims)
-    lines += _smoothed_line(claims)
+    lines += _exploratory_line(claims)
     lines += _ablation_lines(figures, claims)
     return "\n".join(lines)
 
@@ -464,6 +445,7 @@ def _study_reading(summary: Mapping[str, Any]) -> list[str]:
         return []
     out = []
     s3 = [r for r in rows if r["family"].startswith("S3")]
+    s2 = [r for r in rows if r["family"].startswith("S2") and r["metric"] == "drop"]
     if s3:
         held = [r for r in s3 if r["verdict_corrected"] in ("holds", "does not hold")]
         ret_rows = [r for r in held if r["metric"] == "ret_disturbed"]
@@ -474,80 +456,71 @@ def _study_reading(summary: Mapping[str, Any]) -> list[str]:
             if {"cppo-code", "ppo"} <= set(und)
             else ""
         )
-        out.append(
-            f"- **Robustness as the paper compares it** (`cppo-code` at gamma 0.999 against `ppo`"
-            f" at 0.99): a higher return under {len(ret_rows)} of 6 disturbances, which follows "
-            f"its higher return without any{higher}; a smaller drop under {len(drop_rows)} of 6. "
-            "So a higher return under disturbance, not a smaller loss to it."
+        line = (
+            f"- **Robustness**: as the paper compares (`cppo-code` at gamma 0.999, `ppo` at "
+            f"0.99), a higher return under {len(ret_rows)} of 6 disturbances, which follows its "
+            f"higher return without any{higher}, and a smaller drop under {len(drop_rows)} of 6: "
+            "a higher return under disturbance, not a smaller loss to it."
         )
-    s2 = [r for r in rows if r["family"].startswith("S2") and r["metric"] == "drop"]
-    if s2 and all(r.get("effect_lo90") is not None for r in s2):
-        lo = min(r["effect_lo90"] for r in s2)
-        hi = max(r["effect_hi90"] for r in s2)
-        eq = [r["disturbance"] for r in s2 if r.get("equivalence_corrected") == "equivalent"]
-        out.append(
-            "- **The CVaR term's effect on robustness** (at a matched discount, 0.999): on every "
-            f"disturbance the 90% interval of its effect on the drop lies within {lo:+.0%} to "
-            f"{hi:+.0%} of the undisturbed return, so no larger effect is consistent with the "
-            "data; "
-            + (
-                f"equivalent within ±10% under {_names(eq)}."
-                if eq
-                else "none is shown within ±10%."
+        if s2 and all(r.get("effect_lo90") is not None for r in s2):
+            lo = min(r["effect_lo90"] for r in s2)
+            hi = max(r["effect_hi90"] for r in s2)
+            eq = [r["disturbance"] for r in s2 if r.get("equivalence_corrected") == "equivalent"]
+            line += (
+                " At a matched discount the CVaR term's effect on every drop lies within "
+                f"{lo:+.0%} to {hi:+.0%} of the undisturbed return (90% intervals); "
+                + (
+                    f"equivalent within ±10% under {_names(eq)}."
+                    if eq
+                    else "none is shown within ±10%."
+                )
             )
-        )
+        out.append(line)
     matches = [
         r
         for r in rows
         if r["baseline"] == "paper:cppo" and r["p_value"] is not None and r["p_value"] >= 0.05
     ]
-    if matches:
-        names = [f"`{r['target']}` (p = {r['p_value']:.2f})" for r in matches]
-        out.append(
-            f"- **The paper's CPPO number** (best-policy return 3145 ± 158): matched (Welch p "
-            f">= 0.05) by {_names(names)}: not a mark of the authors' code."
-        )
     bug_final = _row(rows, "E2", "cppo-code-bug", "ppo", "final_ret")
     low_final = _row(rows, "E2", "cppo-code-gamma0.99", "ppo", "final_ret")
-    bug_smooth = _row(rows, "E1", "cppo-code-bug", "ppo", "best_ret_smooth")
-    bug_best = _row(rows, "S6", "cppo-code-bug", "ppo", "best_ret_mean")
-    if bug_final and low_final and bug_smooth and bug_best:
-        out.append(
-            "- **The lead over PPO** of the authors' code as they ran it (`cppo-code-bug`: their "
-            "whole-buffer bug, one env copy): on final return it beats `ppo` "
-            f"({_pct(bug_final['effect'])}, P = {bug_final['poi']:.2f}), but the same code at "
-            f"PPO's discount does not ({_pct(low_final['effect'])}, P = {low_final['poi']:.2f}): "
-            "the lead is the discount. On the best 10-epoch mean return it is "
-            f"{bug_smooth['verdict_corrected']} (P = {bug_smooth['poi']:.2f}), on the paper's "
-            f"best-policy maximum it is below (P = {bug_best['poi']:.2f}) because that maximum "
-            "rewards PPO's unstable runs."
-        )
     ppo_paper = _row(rows, "S6", "ppo", "paper:ppo", "best_ret_mean")
-    if ppo_paper:
-        out.append(
-            f"- Our PPO's best-policy return ({ppo_paper['iqm_target']:.0f}) against the "
-            f"paper's ({ppo_paper['iqm_baseline']:.0f}) is descriptive, not a finding: the paper "
-            "does not define the measure (its caption says best policy, its text final mean) or "
-            "its step count, and ran -v3 with the old MuJoCo masses on one env copy."
+    parts = []
+    if matches:
+        names = [f"`{r['target']}` (p = {r['p_value']:.2f})" for r in matches]
+        parts.append(f"its CPPO number (3145 ± 158) is matched by {_names(names)}")
+    if bug_final and low_final:
+        parts.append(
+            "the lead over `ppo` of the authors' code as they ran it (`cppo-code-bug`: their "
+            f"whole-buffer bug, one env copy; {_pct(bug_final['effect'])} on final return) is "
+            f"the discount: the same code at PPO's discount gives {_pct(low_final['effect'])}"
         )
+    if ppo_paper:
+        parts.append(
+            f"our PPO's best-policy return ({ppo_paper['iqm_target']:.0f}, the paper's "
+            f"{ppo_paper['iqm_baseline']:.0f}) is descriptive only: the paper does not define "
+            "the measure or its step count, and ran -v3 on one env copy"
+        )
+    if parts:
+        out.append("- **The paper's numbers** (exploratory): " + "; ".join(parts) + ".")
     return out
 
 
-def _equivalence_line(claims: pd.DataFrame) -> list[str]:
-    """How many lite rows the equivalence verdict settles, and which comparisons they are."""
+def _exploratory_line(claims: pd.DataFrame) -> list[str]:
+    """What the rows added after the grid ran say (exploratory): how many rows the
+    equivalence verdict settles, and what the best 10-epoch mean return decides."""
     if "equivalence_corrected" not in claims:
         return []
-    eq = claims[claims["equivalence_corrected"] == "equivalent"]
     tested = int(pd.to_numeric(claims.get("p_equiv"), errors="coerce").notna().sum())
-    if not tested:
-        return []
-    pairs = [
-        f"`{t}` vs `{b}`" for t, b in dict.fromkeys(zip(eq["target"], eq["baseline"], strict=True))
-    ]
+    eq = int((claims["equivalence_corrected"] == "equivalent").sum())
+    smooth = claims[claims["claim"] == "return_smoothed"]
+    decided = int(smooth["final"].isin([HOLDS, FAILS]).sum())
+    pooled = smooth[(smooth["env"] == "all") & (smooth["target"] == "cppo-code")]
+    names = [f"`{r['baseline']}` {r['poi']:.2f}" for r in pooled.to_dict("records")]
     return [
-        f"- **Equivalent within ±10%** (exploratory; 90% interval of the effect inside the margin "
-        f"and both one-sided tests, after Holm): {len(eq)} of {tested} rows"
-        + (f", in {_names(pairs[:6])}{' and others' if len(pairs) > 6 else ''}." if pairs else ".")
+        f"- **Exploratory** (added after the grid ran): {eq} of {tested} rows are equivalent "
+        "within ±10% (at 5 seeds the intervals are too wide); on the best 10-epoch mean "
+        f"return, a stable best-policy measure, {decided} of {len(smooth)} rows are decided"
+        + (f" (`cppo-code` over all tasks against {_names(names)})." if names else ".")
     ]
 
 

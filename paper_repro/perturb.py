@@ -17,7 +17,7 @@ Transition disturbance -- body masses, in two modes (:data:`MASS_MODES`).
 
     The paper's default masses (HalfCheetah 6.36, Walker2d 3.53, Swimmer 34.6, Hopper 3.53) are
     torso masses under MuJoCo < 2.1.1, which mis-computed capsule masses; today's models give other
-    numbers (:data:`TORSO_MASS`). A scale ``k`` is the physically meaningful quantity, so the
+    numbers (:data:`TORSO_MASS_PAPER` against :data:`TORSO_MASS_TODAY`). A scale ``k`` is the physically meaningful quantity, so the
     honest mapping is: **a point of the paper's figure at scale k is today's torso mass
     k * TORSO_MASS_TODAY** (the ``torso_mass`` column of an evaluation), and a paper x-value ``m``
     corresponds to ``k = m / TORSO_MASS_PAPER`` (:func:`scale_for_torso_mass` with
@@ -53,10 +53,6 @@ TORSO_MASS_TODAY: dict[str, float] = {
     "Swimmer": 35.605,
     "Hopper": 3.6652,
     "Ant": 0.3272,
-}
-TORSO_MASS: dict[str, dict[str, float | None]] = {
-    fam: {"paper": TORSO_MASS_PAPER.get(fam), "today": TORSO_MASS_TODAY[fam]}
-    for fam in TORSO_MASS_TODAY
 }
 
 # The authors' evaluation commands (their README, docs/sources.md): stochastic policies, 5
@@ -158,11 +154,6 @@ def scale_body_mass(env: gym.Env, k: float, mode: str = "uniform") -> None:
     mujoco.mj_forward(model, data)
     setattr(env.unwrapped, _SCALE_ATTR, k)
     setattr(env.unwrapped, _CONST_ATTR, mode == "uniform" and k != 1.0)
-
-
-def mass_scale(env: gym.Env) -> float:
-    """The scale last set by :func:`scale_body_mass` (1.0 if never scaled)."""
-    return float(getattr(env.unwrapped, _SCALE_ATTR, 1.0))
 
 
 def torso_mass(env: gym.Env) -> float:

@@ -636,6 +636,8 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
         ex.set_ylim(len(sub) - 0.5, -0.5)
         ex.set_yticks([])
         ex.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:+.0%}"))
+        ex.xaxis.set_major_locator(plt.MaxNLocator(5, symmetric=True))
+        ex.tick_params(axis="x", labelsize=7.5)
     axes[-1, 0].set_xlabel("P(target better than baseline)\nwith its 95% bootstrap interval")
     axes[-1, 1].set_xlabel(
         "relative effect (IQM ratio - 1, or difference over the baseline's scale)\n"

@@ -151,7 +151,7 @@ def test_trpo_step_on_a_hopper_batch_stays_in_the_trust_region_and_improves():
     stats = algo.update_policy(ro, batch)
     m1, s1 = _mean_and_std(algo.actor, batch.obs)
     kl = _gaussian_kl(m0, s0, m1, s1)
-    assert stats["backtrack"] >= 0
+    assert 0 <= stats["backtrack"] < cfg.backtrack_iters  # a step accepted (-1: none was)
     assert 0.3 * cfg.delta < kl <= cfg.delta * (1 + 1e-5)  # a real step, inside the region
     # The surrogate mean(pi_new / pi_old * A) rose from its value at the old policy, mean(A).
     assert _surrogate_gain(batch, m0, s0, m1, s1) > 1e-3

@@ -15,10 +15,12 @@ from paper_repro.analysis import claims as C
 from paper_repro.analysis import results as R
 from paper_repro.analysis import stats as S
 from paper_repro.analysis import tables as T
-from paper_repro.evaluate import COLUMNS
+from paper_repro.evaluate import COLUMNS, RISK_COLUMNS
 
 # -- a synthetic results folder -------------------------------------------------------------------
 EVAL_COLUMNS = COLUMNS  # exactly what paper_repro.evaluate writes
+# What a row was computed from (made-up runs have no files to hash).
+SYNTHETIC_IDENTITY = {"config_sha256": "synthetic", "policy_sha256": "synthetic", "policy_steps": 1000}
 GRIDS = {
     "mass": [0.5, 1.0, 2.0],
     "noise": [0.0, 0.1, 0.2],
@@ -158,6 +160,7 @@ def write_synthetic_results(
                         "ret_max": r + 1,
                         "ret_cvar": r - 1,
                         "len_mean": 100.0,
+                        **SYNTHETIC_IDENTITY,
                     }
                 )
         risk_rows.append(
@@ -173,12 +176,13 @@ def write_synthetic_results(
                 "vfr_critic": base * SENSITIVITY[algo] / 10,
                 "vfr_mc": base * SENSITIVITY[algo] / 5 + seed,
                 "vfr_mc_099": base * SENSITIVITY[algo] / 6 + seed,
+                **SYNTHETIC_IDENTITY,
             }
         )
     (root / "eval").mkdir()
     for d, rows in eval_rows.items():
         pd.DataFrame(rows, columns=EVAL_COLUMNS).to_csv(root / "eval" / f"{d}.csv", index=False)
-    pd.DataFrame(risk_rows).to_csv(root / "risk.csv", index=False)
+    pd.DataFrame(risk_rows, columns=RISK_COLUMNS).to_csv(root / "risk.csv", index=False)
     (root / "manifest.json").write_text(json.dumps({"profile": "synthetic", "jobs": jobs}))
     return root
 

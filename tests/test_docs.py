@@ -135,7 +135,9 @@ def test_the_readmes_findings_are_those_of_the_shipped_figures():
         "README.md's findings differ from figures/: run `paper-repro figures` (or "
         "paper_repro.frontdoor.update_readme) to rewrite them"
     )
-    assert 5 <= len([line for line in block.splitlines() if line.strip()]) <= 14
+    lines = [line for line in block.splitlines() if line.strip()]
+    assert 5 <= len(lines) <= 16
+    assert max(len(line.split()) for line in lines if not line.startswith("|")) <= 95
 
 
 def test_the_findings_follow_a_corrected_verdict_and_the_readme_update_is_idempotent(tmp_path):
