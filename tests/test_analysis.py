@@ -20,7 +20,11 @@ from paper_repro.evaluate import COLUMNS, RISK_COLUMNS
 # -- a synthetic results folder -------------------------------------------------------------------
 EVAL_COLUMNS = COLUMNS  # exactly what paper_repro.evaluate writes
 # What a row was computed from (made-up runs have no files to hash).
-SYNTHETIC_IDENTITY = {"config_sha256": "synthetic", "policy_sha256": "synthetic", "policy_steps": 1000}
+SYNTHETIC_IDENTITY = {
+    "config_sha256": "synthetic",
+    "policy_sha256": "synthetic",
+    "policy_steps": 1000,
+}
 GRIDS = {
     "mass": [0.5, 1.0, 2.0],
     "noise": [0.0, 0.1, 0.2],
@@ -430,9 +434,9 @@ def brute_force_wilcoxon_p(d) -> float:
     return float(np.mean(np.abs(t - mid) >= observed - 1e-9))
 
 
-def brute_force_mann_whitney_p(x, y) -> float:
-    """Exact two-sided p of U = #{x_i > y_j} + #{x_i = y_j} / 2 by enumerating every way to
-    choose which n of the n + m pooled values are the x sample."""
+def brute_force_u(x, y) -> tuple[float, np.ndarray, float]:
+    """U = #{x_i > y_j} + #{x_i = y_j} / 2 of the observed split, U of every choice of which n
+    of the n + m pooled values are the x sample (by enumeration), and the null mean n m / 2."""
     z = np.concatenate([np.asarray(x, float), np.asarray(y, float)])
     n, total = len(x), z.size
     wins = (z[:, None] > z[None, :]) + 0.5 * (z[:, None] == z[None, :])
@@ -441,10 +445,14 @@ def brute_force_mann_whitney_p(x, y) -> float:
         rest = [j for j in range(total) if j not in chosen]
         return float(wins[np.ix_(list(chosen), rest)].sum())
 
-    mid = n * (total - n) / 2
-    observed = abs(u(range(n)) - mid)
     us = np.array([u(c) for c in itertools.combinations(range(total), n)])
-    return float(np.mean(np.abs(us - mid) >= observed - 1e-9))
+    return u(range(n)), us, n * (total - n) / 2
+
+
+def brute_force_mann_whitney_p(x, y) -> float:
+    """Exact two-sided p of U by enumeration (:func:`brute_force_u`)."""
+    observed, us, mid = brute_force_u(x, y)
+    return float(np.mean(np.abs(us - mid) >= abs(observed - mid) - 1e-9))
 
 
 def test_wilcoxon_p_is_the_exact_signed_rank_p():

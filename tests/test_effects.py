@@ -1,7 +1,6 @@
 """Effect sizes, the equivalence verdict (two one-sided tests) and the smoothed best-policy
 return: against hand computations, brute-force enumeration and simulations with a known truth."""
 
-import itertools
 import math
 
 import numpy as np
@@ -14,18 +13,10 @@ from paper_repro.analysis import stats as S
 
 
 def brute_force_one_sided_u_p(x, y, alternative: str) -> float:
-    """P(U* >= U) ("greater") or P(U* <= U) ("less") over every choice of which n of the
-    pooled values are x, U = #{x_i > y_j} + #{x_i = y_j} / 2."""
-    z = np.concatenate([np.asarray(x, float), np.asarray(y, float)])
-    n, total = len(x), z.size
-    wins = (z[:, None] > z[None, :]) + 0.5 * (z[:, None] == z[None, :])
+    """P(U* >= U) ("greater") or P(U* <= U) ("less") by enumeration."""
+    from test_analysis import brute_force_u
 
-    def u(chosen) -> float:
-        rest = [j for j in range(total) if j not in chosen]
-        return float(wins[np.ix_(list(chosen), rest)].sum())
-
-    observed = u(range(n))
-    us = np.array([u(c) for c in itertools.combinations(range(total), n)])
+    observed, us, _ = brute_force_u(x, y)
     if alternative == "greater":
         return float(np.mean(us >= observed - 1e-9))
     return float(np.mean(us <= observed + 1e-9))

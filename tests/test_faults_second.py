@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_faults import SWEEP_PROFILE
 
 from paper_repro.io import FAULT_ARM_ENV, FAULT_ENV
 
@@ -98,24 +99,9 @@ def test_two_paths_to_one_run_are_one_run_in_a_table(tiny_run, tmp_path):
     assert len(table) == 2 and sorted(table["level"]) == [0.0, 0.1]
 
 
-SWEPT = """
-algos = ["ppo"]
-envs = ["Hopper-v5"]
-seeds = [0, 1]
-total_steps = 800
-[overrides]
-steps_per_epoch = 400
-num_envs = 2
-max_ep_len = 50
-hidden = [8]
-[evaluate]
-episodes = 2
-[evaluate.none]
-[evaluate.noise]
-levels = [0.0, 0.3]
-[risk]
-episodes = 2
-"""
+# The fault tests' tiny profile, with two runs (one to damage, one to stay sound).
+SWEPT = SWEEP_PROFILE.replace("seeds = [0]", "seeds = [0, 1]")
+assert "seeds = [0, 1]" in SWEPT
 
 
 @pytest.fixture(scope="module")

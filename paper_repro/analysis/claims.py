@@ -125,7 +125,7 @@ ABLATION_DISTURBANCES = (*ROBUSTNESS_DISTURBANCES, *STRONG_ATTACKS)
 # 90 % interval of its relative effect lies inside +-EQUIVALENCE_MARGINS[metric] (two one-sided
 # tests, paper_repro.analysis.stats). 10 % of the baseline: a gain or loss of a tenth of PPO's
 # return is the smallest a user would change algorithms for; at 10 seeds it is also about the
-# smallest effect the study can bound (docs/method.md, "Effect sizes and equivalence").
+# smallest effect the study can bound (docs/results.md, "How a verdict is reached").
 EQUIVALENCE_MARGINS: dict[str, float] = {
     "final_ret": MARGIN,
     "best_ret_mean": MARGIN,
