@@ -64,6 +64,7 @@ def _train(args: argparse.Namespace) -> int:
         resume=args.resume,
         overrides=parse_set_args(args.set),
         progress_bar=not args.no_progress,
+        tensorboard=args.tensorboard,
     )
     return _report_run(result)
 
@@ -112,6 +113,7 @@ def _train_group(args: argparse.Namespace) -> int:
         overrides=parse_set_args(args.set),
         progress_bar=not args.no_progress,
         batched_critic=args.batched_critic,
+        tensorboard=args.tensorboard,
     )
     codes = [_report_run(r, s) for s, r in zip(seeds, results, strict=True)]
     return max(codes)
@@ -171,6 +173,7 @@ def _sweep(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             log=print if args.no_progress else None,
             seeds_per_process=args.seeds_per_process,
+            tensorboard=args.tensorboard,
         )
     except RuntimeError as err:  # the results folder is in use by another sweep
         print(f"paper-repro sweep: error: {err}", file=sys.stderr)
@@ -265,14 +268,14 @@ def _bench(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import torch
 
+    from paper_repro.disturbances import authors_protocol, is_mass
     from paper_repro.evaluate import evaluate_runs, load_agent
-    from paper_repro.perturb import authors_protocol
 
     torch.set_num_threads(1)
     levels, episodes = args.levels, args.episodes
     if args.protocol == "authors":
         env_ids = sorted({load_agent(r, args.policy)[2].env_id for r in args.run_dirs})
-        if levels is None and len(env_ids) > 1 and args.disturbance in ("mass", "mass-authors"):
+        if levels is None and len(env_ids) > 1 and is_mass(args.disturbance):
             raise ValueError(
                 f"--protocol authors with --disturbance {args.disturbance} needs run folders of one env "
                 f"(got {', '.join(env_ids)}); evaluate each env separately"
@@ -337,6 +340,40 @@ def _dose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _play(args: argparse.Namespace) -> int:
+    import torch
+
+    from paper_repro.disturbances import UNDISTURBED
+    from paper_repro.perturb import format_level
+    from paper_repro.play import play
+
+    torch.set_num_threads(1)
+    df = play(
+        args.run_dir,
+        policy=args.policy,
+        disturbance=args.disturbance,
+        levels=args.levels,
+        episodes=args.episodes,
+        seed=args.seed,
+        deterministic=args.deterministic,
+        video=args.video,
+        size=args.size,
+        video_seconds=args.video_seconds,
+    )
+    for level, g in df.groupby("level", sort=False):
+        where = (
+            "" if args.disturbance == UNDISTURBED else f"{args.disturbance} {format_level(level)}: "
+        )
+        rets = ", ".join(f"{r:.1f}" for r in g["return"])
+        print(
+            f"{where}returns {rets} (mean {g['return'].mean():.1f}; lengths "
+            f"{', '.join(str(n) for n in g['length'])})"
+        )
+    if args.video:
+        print(f"{args.video}: episode 0 of each level")
+    return 0
+
+
 def _add_eval_options(p: argparse.ArgumentParser, episodes_default: int | None) -> None:
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (paper-repro train)")
     p.add_argument(
@@ -356,6 +393,12 @@ def _add_eval_options(p: argparse.ArgumentParser, episodes_default: int | None) 
     p.add_argument("--alpha", type=float, default=0.9, help="CVaR level of ret_cvar")
     p.add_argument("--out", required=True, help="CSV file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+TENSORBOARD_HELP = (
+    "also log each epoch's progress.csv row to RUN/tensorboard (view: tensorboard --logdir "
+    "...); needs the tensorboard package (pip install tensorboard); no number changes"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -404,6 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"the other CVaR settings belong to {', '.join(CVAR_ALGOS)}",
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
     t.set_defaults(func=_train)
 
     b = sub.add_parser("bench", help="training throughput side by side (benchmarks/throughput.py)")
@@ -469,6 +513,38 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_eval_options(r, 10)
     r.set_defaults(func=_risk)
+
+    pl = sub.add_parser(
+        "play",
+        help="watch a trained policy: a few episodes' returns, and a GIF or MP4 (--video)",
+        description="Play the evaluation protocol's episodes of one run's policy (the same seeds: "
+        "the returns equal `paper-repro evaluate`'s rows), at one or several disturbance levels. "
+        "--video renders episode 0 of each level off-screen, side by side (MUJOCO_GL=egl by "
+        "default; osmesa also works).",
+    )
+    pl.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (paper-repro train)")
+    pl.add_argument("--episodes", type=int, default=3, help="episodes per level (default 3)")
+    pl.add_argument("--disturbance", default="none", help="as in evaluate (default none)")
+    pl.add_argument(
+        "--levels", type=float, nargs="+", default=None, help="mass scales k or eps, as evaluate"
+    )
+    pl.add_argument(
+        "--policy",
+        default="final",
+        choices=["final", "best"],
+        help="policy_final (default) or policy_best of the run",
+    )
+    pl.add_argument("--deterministic", action="store_true", help="act with the mean action")
+    pl.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    pl.add_argument("--video", default=None, metavar="FILE", help="write FILE.gif or FILE.mp4")
+    pl.add_argument("--size", type=int, default=240, help="pixels per panel side (default 240)")
+    pl.add_argument(
+        "--video-seconds",
+        type=float,
+        default=None,
+        help="cut the video after this many simulated seconds (default: whole episodes)",
+    )
+    pl.set_defaults(func=_play)
 
     d = sub.add_parser(
         "dose",
@@ -568,6 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: the profile's seeds_per_process, 1)",
     )
     s.add_argument("--no-progress", action="store_true", help="log lines only, no progress bar")
+    s.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
     s.set_defaults(func=_sweep)
 
     from paper_repro.notebooks import BUILD

@@ -50,8 +50,9 @@ import numpy as np
 import pandas as pd
 import torch
 
-from paper_repro.attacks import critic_attack, fgsm, mad_attack, uniform_noise
 from paper_repro.config import BaseConfig
+from paper_repro.disturbances import check_levels, default_levels
+from paper_repro.disturbances import get as get_disturbance
 from paper_repro.envs import make_env
 from paper_repro.io import (
     CorruptFile,
@@ -63,17 +64,13 @@ from paper_repro.io import (
 )
 from paper_repro.nets import Critic, GaussianActor
 from paper_repro.perturb import (
-    MASS_DISTURBANCES,
     _mujoco_parts,
-    default_levels,
     format_level,
     original_torso_mass,
     scale_body_mass,
 )
 from paper_repro.risk import check_alpha, lower_tail_mean, return_summary
 
-DISTURBANCES = ("none", "mass", "mass-authors", "noise", "fgsm", "critic", "mad", "uniform")
-OBSERVATION_DISTURBANCES = ("noise", "fgsm", "critic", "mad", "uniform")
 POLICIES = ("final", "best")
 COLUMNS = [
     "run_dir",
@@ -134,7 +131,6 @@ KEY_COLUMNS = (
     "eval_seed",
     "alpha",
 )
-ATTACK_STEPS = 10
 
 
 # -- loading ----------------------------------------------------------------------------------
@@ -240,41 +236,18 @@ def episode_streams(
     )
 
 
-def _uniform_start(rngs: list[np.random.Generator], dim: int) -> torch.Tensor:
-    return torch.as_tensor(np.stack([g.uniform(-1.0, 1.0, dim) for g in rngs]))
-
-
 def observation_perturbation(
     disturbance: str,
     eps: float,
     actor: GaussianActor,
     critic: Critic,
 ) -> Callable[[np.ndarray, list[np.random.Generator]], np.ndarray]:
-    """``f(obs (B, obs_dim) float64, per-row generators) -> perturbed obs`` for a disturbance."""
-    if disturbance == "none" or disturbance in MASS_DISTURBANCES:
+    """``f(obs (B, obs_dim) float64, per-row generators) -> perturbed obs`` for a disturbance
+    (its registry entry's; the identity for one that does not act on observations)."""
+    d = get_disturbance(disturbance)
+    if d.observation is None:
         return lambda obs, rngs: obs
-    if disturbance == "noise":
-        from paper_repro.perturb import gaussian_noise
-
-        return lambda obs, rngs: gaussian_noise(obs, eps, rngs)
-
-    def attack(obs: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
-        o = torch.as_tensor(obs, dtype=torch.float64)
-        if disturbance == "fgsm":
-            out = fgsm(actor, o, eps)
-        elif disturbance == "critic":
-            out = critic_attack(critic, o, eps, steps=ATTACK_STEPS)
-        elif disturbance == "mad":
-            out = mad_attack(
-                actor, o, eps, steps=ATTACK_STEPS, start=_uniform_start(rngs, o.shape[1])
-            )
-        elif disturbance == "uniform":
-            out = uniform_noise(o, eps, _uniform_start(rngs, o.shape[1]))
-        else:  # pragma: no cover - validated by the callers
-            raise ValueError(f"unknown disturbance {disturbance!r}")
-        return out.numpy()
-
-    return attack
+    return d.observation(eps, actor, critic)
 
 
 def run_episodes(
@@ -286,15 +259,20 @@ def run_episodes(
     eval_seed: int = 0,
     deterministic: bool = False,
     record: bool = False,
+    on_step: Callable[[int, gym.Env], None] | None = None,
 ) -> EpisodeBatch:
     """Play one episode in each of the E = len(envs) copies, batched (see the module notes).
 
     ``mass`` and ``mass-authors`` scale the copies' bodies to ``level`` first, in their mode
-    (idempotent); every other disturbance leaves the masses as they are. ``record`` keeps the true states and rewards of every step.
+    (idempotent); every other disturbance leaves the masses as they are. ``record`` keeps the
+    true states and rewards of every step. ``on_step(i, env)`` is called after copy i's reset
+    and after each of its steps (``paper-repro play`` renders frames there); it must not touch
+    the environment's state, so the returns equal those of an evaluation without it.
     """
-    if disturbance in MASS_DISTURBANCES:
+    mass_mode = get_disturbance(disturbance).mass_mode
+    if mass_mode is not None:
         for env in envs:
-            scale_body_mass(env, level, MASS_DISTURBANCES[disturbance])
+            scale_body_mass(env, level, mass_mode)
     E = len(envs)
     streams = [episode_streams(eval_seed, j) for j in range(E)]
     act_rngs = [s[1] for s in streams]
@@ -306,6 +284,9 @@ def run_episodes(
             for env, s in zip(envs, streams, strict=True)
         ]
     )
+    if on_step is not None:
+        for i, env in enumerate(envs):
+            on_step(i, env)
     std = torch.exp(actor.log_std).detach().numpy().astype(np.float64)
     space = envs[0].action_space
     low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
@@ -332,6 +313,8 @@ def run_episodes(
             returns[i] += float(r)
             lengths[i] += 1
             obs[i] = np.asarray(o, dtype=np.float64).reshape(-1)
+            if on_step is not None:
+                on_step(i, env)
             if te or tr:
                 active[i] = False
                 terminated[i] = bool(te)
@@ -344,27 +327,11 @@ def run_episodes(
 
 # -- validation -------------------------------------------------------------------------------
 def _check_levels(disturbance: str, levels: Sequence[float]) -> list[float]:
-    out = []
-    for v in levels:
-        try:
-            x = float(v)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"level {v!r} is not a number") from err
-        if not math.isfinite(x):
-            raise ValueError(f"level {v!r} must be finite")
-        if disturbance in MASS_DISTURBANCES and x <= 0:
-            raise ValueError(f"mass scale k must be > 0; got {format_level(x)}")
-        if disturbance in OBSERVATION_DISTURBANCES and x < 0:
-            raise ValueError(f"{disturbance} budget eps must be >= 0; got {format_level(x)}")
-        out.append(x)
-    if not out:
-        raise ValueError("levels is empty")
-    return out
+    return check_levels(disturbance, levels)
 
 
 def _check_common(disturbance: str, episodes: int, policy: str, alpha: float, seed: int) -> None:
-    if disturbance not in DISTURBANCES:
-        raise ValueError(f"unknown disturbance {disturbance!r}; allowed: {', '.join(DISTURBANCES)}")
+    get_disturbance(disturbance)  # ValueError naming the registered ones
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer; got {episodes!r}")
     if policy not in POLICIES:
@@ -476,9 +443,9 @@ def evaluate_runs(
 
     Args:
         run_dirs: run folders made by ``paper-repro train``.
-        disturbance: one of :data:`DISTURBANCES`.
-        levels: mass scales k (``mass``, ``mass-authors``) or budgets eps (raw observation units); default
-            :func:`paper_repro.perturb.default_levels` for each run's env.
+        disturbance: a name of :data:`paper_repro.disturbances.DISTURBANCES`.
+        levels: mass scales k (``mass``, ``mass-authors``) or budgets eps (raw observation
+            units); default :func:`paper_repro.disturbances.default_levels` for each run's env.
         episodes: episodes per row, played in parallel env copies.
         deterministic: act with the mean action instead of sampling (the authors sample).
         policy: ``final`` or ``best`` (``policy_best.safetensors``).
@@ -511,7 +478,7 @@ def evaluate_runs(
     for r in run_dirs:
         actor, critic, cfg = load_agent(r, policy)
         agents[r] = (actor, critic, cfg, run_identity(r, policy))
-        if disturbance in MASS_DISTURBANCES:
+        if get_disturbance(disturbance).is_mass:
             probe = make_env(cfg.env_id)
             try:
                 _mujoco_parts(probe)
@@ -631,7 +598,7 @@ def _evaluate_locked(
                     row = dict(base)
                     row["torso_mass"] = (
                         float(level) * original_torso_mass(envs[0])
-                        if disturbance in MASS_DISTURBANCES
+                        if get_disturbance(disturbance).is_mass
                         else math.nan
                     )
                     row.update(return_summary(batch.returns, batch.lengths, alpha))

@@ -65,7 +65,14 @@ VERDICTS = (HOLDS, FAILS, SUG_HOLDS, SUG_FAILS, UNDECIDED)
 EVIDENCE = "docs/results.md#verdicts"
 ABLATION_EVIDENCE = "docs/results.md#where-cppo-codes-gains-come-from-the-discount-ablation"
 OVERVIEW = "figures/claims_overview.md"
-_DISTURBANCE = {"mass": "mass", "noise": "noise", "fgsm": "FGSM", "critic": "critic", "mad": "MAD"}
+
+
+def _label(disturbance: str) -> str:
+    """A disturbance's name in prose (its registry entry's label: "FGSM", "MAD")."""
+    from paper_repro.disturbances import DISTURBANCES
+
+    entry = DISTURBANCES.get(disturbance)
+    return disturbance if entry is None else entry.label
 
 
 def verdict_of(row: Mapping[str, Any]) -> str:
@@ -222,9 +229,9 @@ def _ablation_label(r: Mapping[str, Any]) -> str:
     elif metric == "ret_undisturbed":
         what = "undisturbed return"
     elif metric == "ret_disturbed":
-        what = f"{_DISTURBANCE.get(dist, dist)} return"
+        what = f"{_label(dist)} return"
     else:
-        what = f"{_DISTURBANCE.get(dist, dist)} {metric}"
+        what = f"{_label(dist)} {metric}"
     env = "pooled" if r["env"] == "all" else _short_env(r["env"])
     return f"{env} {what}"
 
@@ -346,7 +353,7 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
     degrades = claims[claims["claim"] == "degrades"]
     if len(degrades):
         held = [
-            f"{_short_env(r['env'])} {_DISTURBANCE.get(r['disturbance'], r['disturbance'])}"
+            f"{_short_env(r['env'])} {_label(r['disturbance'])}"
             for r in degrades[degrades["final"] == HOLDS].to_dict("records")
         ]
         lines.append(

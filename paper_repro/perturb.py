@@ -63,10 +63,9 @@ AUTHORS_EPISODES = 5
 AUTHORS_NOISE_EPS = np.linspace(0.0, 0.4, 100)
 AUTHORS_FGSM_EPS = np.linspace(0.0, 0.2, 100)
 
-# How a mass scale k is applied; each mode is its own disturbance, so that rows, tables, caches
-# and evaluation fingerprints of the two never mix.
+# How a mass scale k is applied; each mode is its own disturbance (paper_repro.disturbances:
+# mass, mass-authors), so that rows, tables, caches and evaluation fingerprints never mix.
 MASS_MODES = ("uniform", "authors")
-MASS_DISTURBANCES: dict[str, str] = {"mass": "uniform", "mass-authors": "authors"}
 
 # Default grids (fewer points than the authors', for routine use).
 DEFAULT_NOISE_EPS = np.linspace(0.0, 0.4, 9)
@@ -228,39 +227,17 @@ def format_levels(levels: Sequence[float]) -> str:
     return ", ".join(format_level(x) for x in levels)
 
 
-def default_levels(disturbance: str, env_id: str) -> np.ndarray:
-    """Default levels: mass scales k for ``mass``, eps otherwise (``none``: the single level 0)."""
-    if disturbance == "none":
-        return np.array([0.0])
-    if disturbance in MASS_DISTURBANCES:
-        return default_mass_scales(env_id)
-    if disturbance == "noise":
-        return DEFAULT_NOISE_EPS.copy()
-    return DEFAULT_ATTACK_EPS.copy()
-
-
-def authors_protocol(env_id: str, disturbance: str) -> tuple[np.ndarray, int]:
-    """The authors' evaluation preset: (levels, episodes per level).
-
-    Mass (either mode): torso masses ``linspace(1.0, 7.5, 100)`` in the paper's units, as scales
-    ``k = m / m_paper`` (Swimmer: k = 0.03..0.22, the literal reading; see the module notes).
-    Noise: eps ``linspace(0, 0.4, 100)``; FGSM (and the other attacks): ``linspace(0, 0.2, 100)``.
-    Always 5 episodes, stochastic policies.
-    """
-    if disturbance in MASS_DISTURBANCES:
-        fam = env_family(env_id)
-        m_paper = TORSO_MASS_PAPER.get(fam)
-        if m_paper is None:
-            raise ValueError(
-                f"the authors' mass protocol is defined for {', '.join(TORSO_MASS_PAPER)}; "
-                f"not for {env_id!r}"
-            )
-        return AUTHORS_TORSO_MASSES / m_paper, AUTHORS_EPISODES
-    if disturbance == "none":
-        return np.array([0.0]), AUTHORS_EPISODES
-    if disturbance == "noise":
-        return AUTHORS_NOISE_EPS.copy(), AUTHORS_EPISODES
-    return AUTHORS_FGSM_EPS.copy(), AUTHORS_EPISODES
+def authors_torso_scales(env_id: str) -> np.ndarray:
+    """The authors' mass grid as scales k: torso masses ``linspace(1.0, 7.5, 100)`` in the
+    paper's units, ``k = m / m_paper`` (Swimmer: k = 0.03..0.22, the literal reading; see the
+    module notes)."""
+    m_paper = TORSO_MASS_PAPER.get(env_family(env_id))
+    if m_paper is None:
+        raise ValueError(
+            f"the authors' mass protocol is defined for {', '.join(TORSO_MASS_PAPER)}; "
+            f"not for {env_id!r}"
+        )
+    return AUTHORS_TORSO_MASSES / m_paper
 
 
 def gaussian_noise(obs: np.ndarray, eps: float, rngs: list[np.random.Generator]) -> np.ndarray:

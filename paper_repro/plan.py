@@ -52,6 +52,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from paper_repro.disturbances import UNDISTURBED
+
 PRIMARY = "primary"  # the family of one test, never corrected
 KINDS = ("compare", "paper", "trend", "spearman")
 # Measures a plan may name, with the side that is better (a trend or rho row claims this side).
@@ -165,7 +167,7 @@ def _expand(
             raise ValueError(f"{where}: unknown measure {m!r}; known: {list(MEASURES)}")
     dists = _strings(spec, "disturbances", where, ["none"])
     for d in dists:
-        if d != "none" and d not in evaluated:
+        if d != UNDISTURBED and d not in evaluated:
             raise ValueError(f"{where}: disturbance {d!r} is not evaluated by the profile")
     pooled = spec.get("pooled", False)
     if not isinstance(pooled, bool) or (pooled and kind not in ("compare", "spearman")):
@@ -195,9 +197,9 @@ def _expand(
     rows = []
     for m in measures:
         for d in dists:
-            if (m in ROBUSTNESS_MEASURES) != (d != "none"):
+            if (m in ROBUSTNESS_MEASURES) != (d != UNDISTURBED):
                 raise ValueError(
-                    f"{where}: {m} needs {'a disturbance' if d == 'none' else 'no disturbance'}"
+                    f"{where}: {m} needs {'a disturbance' if d == UNDISTURBED else 'no disturbance'}"
                     f" (got {d!r})"
                 )
             higher = sign == "positive" if kind == "spearman" else m not in LOWER_IS_BETTER

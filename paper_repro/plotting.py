@@ -19,8 +19,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from paper_repro.analysis.results import env_family, undisturbed_level  # noqa: E402
+from paper_repro.analysis.results import undisturbed_level  # noqa: E402
 from paper_repro.analysis.tables import paper_mass  # noqa: E402
+from paper_repro.disturbances import is_mass  # noqa: E402
 from paper_repro.io import atomic_write, write_table_atomic  # noqa: E402
 
 # One palette: fixed colours and labels per algorithm and named variant, the same in every figure
@@ -237,13 +238,9 @@ def disturbance_x(disturbance: str, env_id: str) -> tuple[str, str]:
     Mass: the torso mass in the paper's units (k times the paper's default) where the paper gives
     one, else today's torso mass; observation disturbances: eps.
     """
-    if disturbance in ("mass", "mass-authors"):
-        from paper_repro.perturb import TORSO_MASS_PAPER
+    from paper_repro.disturbances import axis_of
 
-        if env_family(env_id) in TORSO_MASS_PAPER:
-            return "mass_paper", "torso mass, paper's units (k × paper default)"
-        return "torso_mass", "torso mass, today's model (kg)"
-    return "level", f"{disturbance} ε (raw observation units)"
+    return axis_of(disturbance, env_id)
 
 
 def plot_disturbance_row(
@@ -263,7 +260,7 @@ def plot_disturbance_row(
         for a in algos:
             plot_band(ax, c, xcol, a, marker="o")
         u = undisturbed_level(disturbance)
-        if disturbance in ("mass", "mass-authors") and not c.empty:
+        if is_mass(disturbance) and not c.empty:
             at = c[np.isclose(c["level"].astype(float), 1.0)]
             x0 = float(at[xcol].iloc[0]) if len(at) else paper_mass(env, "mass", 1.0)
             if np.isfinite(x0):

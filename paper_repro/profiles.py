@@ -41,7 +41,7 @@ The format (every table but the first block optional)::
     policy = "final"                    # "final", "best", or a list of both
     alpha = 0.9                         # CVaR level of the ret_cvar column
     seed = 0                            # evaluation seed
-    [evaluate.none]                     # one table per disturbance (see DISTURBANCES)
+    [evaluate.none]                     # one table per disturbance (paper_repro.disturbances)
     [evaluate.mass]
     levels = "default"                  # evaluate.py's default grid for each env ...
     [evaluate.noise]
@@ -81,15 +81,15 @@ from pathlib import Path
 from typing import Any
 
 from paper_repro.config import CONFIGS, did_you_mean, make_config
+from paper_repro.disturbances import UNDISTURBED
+from paper_repro.disturbances import get as get_disturbance
+from paper_repro.disturbances import names as disturbance_names
 from paper_repro.plan import Plan, parse_plan
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
-# Those of paper_repro.evaluate (kept here so that reading a profile needs no torch).
-DISTURBANCES = ("none", "mass", "mass-authors", "noise", "fgsm", "critic", "mad", "uniform")
-MASS_DISTURBANCES = ("mass", "mass-authors")  # mass_mode "uniform" and "authors" (perturb.py)
 POLICIES = ("final", "best")
-DEFAULT_LEVELS = "default"  # evaluate.py's default grid (paper_repro.perturb.default_levels)
-AUTHORS_LEVELS = "authors"  # the authors' preset (paper_repro.perturb.authors_protocol)
+DEFAULT_LEVELS = "default"  # the routine grid (paper_repro.disturbances.default_levels)
+AUTHORS_LEVELS = "authors"  # the authors' preset (paper_repro.disturbances.authors_protocol)
 
 _TOP_KEYS = {
     "name",
@@ -656,7 +656,7 @@ def _number(v: Any, what: str) -> float:
 
 
 def _authors_levels(disturbance: str, env_id: str) -> list[float]:
-    from paper_repro.perturb import authors_protocol
+    from paper_repro.disturbances import authors_protocol
 
     return [float(x) for x in authors_protocol(env_id, disturbance)[0]]
 
@@ -677,10 +677,9 @@ def _levels(v: Any, disturbance: str, what: str) -> tuple[float, ...] | str | No
             f'{what} must be "default", "authors" or a non-empty list of numbers; got {v!r}'
         )
     out = tuple(_number(x, what) for x in v)
-    if disturbance in MASS_DISTURBANCES and any(x <= 0 for x in out):
-        raise ValueError(f"{what}: mass scales k must be > 0; got [{_shown(out)}]")
-    if disturbance not in MASS_DISTURBANCES and any(x < 0 for x in out):
-        raise ValueError(f"{what}: perturbation sizes must be >= 0; got [{_shown(out)}]")
+    problems = {get_disturbance(disturbance).level_problem(x) for x in out} - {None}
+    if problems:
+        raise ValueError(f"{what}: {min(problems)}; got [{_shown(out)}]")
     if len(set(out)) != len(out):
         raise ValueError(f"{what} has duplicates: [{_shown(out)}]")
     return out
@@ -726,21 +725,23 @@ def _evaluations(
     ev: Any, risk: Any, envs: tuple[str, ...]
 ) -> tuple[tuple[EvalSpec, ...], RiskSpec | None]:
     ev = _table(ev, "evaluate")
-    _no_unknown(ev, _EVAL_SETTINGS | set(DISTURBANCES), "[evaluate] (disturbances and settings)")
+    _no_unknown(
+        ev, _EVAL_SETTINGS | set(disturbance_names()), "[evaluate] (disturbances and settings)"
+    )
     base = _settings(
         ev,
         {"episodes": 5, "deterministic": False, "policies": ("final",), "alpha": 0.9, "seed": 0},
         "evaluate",
     )
     specs = []
-    for d in DISTURBANCES:  # a fixed order, whatever the file's
+    for d in disturbance_names():  # the registry's order, whatever the file's
         if d not in ev:
             continue
         t = _table(ev[d], f"evaluate.{d}")
         _no_unknown(t, _EVAL_SETTINGS | {"levels"}, f"[evaluate.{d}]")
         s = _settings(t, base, f"evaluate.{d}")
         raw = t.get("levels", DEFAULT_LEVELS)
-        if d == "none" and raw != DEFAULT_LEVELS:
+        if d == UNDISTURBED and raw != DEFAULT_LEVELS:
             raise ValueError('evaluate.none takes no levels (leave them out or use "default")')
         if isinstance(raw, Mapping):
             levels: dict[str, tuple[float, ...] | str | None] = {}

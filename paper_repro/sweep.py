@@ -126,6 +126,7 @@ def _train_stage(task: dict[str, Any]) -> dict[str, Any]:
         progress_bar=False,
         stop_after_epochs=task.get("stop_after_epochs"),
         batched_critic=task.get("batched_critic", False),
+        tensorboard=task.get("tensorboard", False),
     )
     out = {}
     for m, d, res, was_resumed in zip(members, dirs, results, resumed, strict=True):
@@ -194,7 +195,7 @@ def _table_is_current(ev_dir: Path, f: dict[str, Any], env_id: str, made: dict[s
 
     want = spec["levels"]
     if want is None:
-        from paper_repro.perturb import default_levels
+        from paper_repro.disturbances import default_levels
 
         want = default_levels(spec["disturbance"], env_id)
     same = (
@@ -631,7 +632,7 @@ def _expected_rows(spec: dict[str, Any], kind: str, env_id: str) -> int:
         return 1
     if spec["levels"] is not None:
         return len(spec["levels"])
-    from paper_repro.perturb import default_levels
+    from paper_repro.disturbances import default_levels
 
     return len(default_levels(spec["disturbance"], env_id))
 
@@ -881,6 +882,7 @@ def sweep(
     stop_after_epochs: int | None = None,
     log: Callable[[str], None] | None = None,
     seeds_per_process: int | None = None,
+    tensorboard: bool = False,
 ) -> SweepResult:
     """Train and evaluate every missing (algorithm, env, seed) of ``profile``.
 
@@ -896,6 +898,8 @@ def sweep(
         seeds_per_process: train up to this many seeds of one (algorithm or variant, env,
             config) in one process, a seed group (``paper_repro.train.train_seeds``); default
             the profile's ``seeds_per_process`` (1: every run in its own task).
+        tensorboard: log the runs trained now to TensorBoard, each in ``<run>/tensorboard``
+            (:mod:`paper_repro.tblog`); ``tensorboard --logdir <results>/runs`` shows them all.
 
     Returns:
         A :class:`SweepResult`; ``failed`` lists the jobs whose train or eval task raised.
@@ -910,6 +914,10 @@ def sweep(
         raise ValueError("address is for the ray executor (use --executor ray)")
     if seeds_per_process is not None and seeds_per_process < 1:
         raise ValueError(f"seeds_per_process must be >= 1; got {seeds_per_process}")
+    if tensorboard:
+        from paper_repro.tblog import check_available
+
+        check_available()
     results = Path(results if results is not None else default_results_dir(prof)).resolve()
     results.mkdir(parents=True, exist_ok=True)
     with _results_lock(results), _sigterm_as_exit():
@@ -923,6 +931,7 @@ def sweep(
             stop_after_epochs,
             log,
             seeds_per_process,
+            tensorboard,
         )
 
 
@@ -943,6 +952,7 @@ def _run_sweep(
     stop_after_epochs: int | None,
     log: Callable[[str], None] | None,
     seeds_per_process: int | None = None,
+    tensorboard: bool = False,
 ) -> SweepResult:
     all_jobs = prof.jobs()
     reference_jobs = prof.reference_jobs()
@@ -1042,6 +1052,7 @@ def _run_sweep(
                 overrides=job.overrides,
                 stop_after_epochs=stop_after_epochs,
                 batched_critic=prof.batched_critic,
+                tensorboard=tensorboard,
             )
         else:
             t.update(files=_eval_files(prof, job), fingerprint=fingerprint)

@@ -487,6 +487,7 @@ class _Run:
     elapsed_before: float
     env_rng: list[dict] | None  # its copies' random states from a checkpoint (None: fresh)
     failed: str | None = None
+    tensorboard: Any = None  # a tblog.TensorBoardLog when logging to TensorBoard
 
     @property
     def alpha(self) -> float:
@@ -503,6 +504,7 @@ def train(
     overrides: dict[str, Any] | None = None,
     progress_bar: bool = True,
     stop_after_epochs: int | None = None,
+    tensorboard: bool = False,
 ) -> RunResult:
     """Train ``algo`` on ``env_id`` and write a run folder at ``out``.
 
@@ -514,6 +516,8 @@ def train(
         overrides: config fields to set (``--set key=value``), validated.
         resume: continue an unfinished run in ``out`` from its last checkpoint.
         stop_after_epochs: stop (as if killed) after this many epochs of this call; for tests.
+        tensorboard: also log each epoch's progress row to ``out/tensorboard``
+            (:mod:`paper_repro.tblog`; needs the tensorboard package). No number changes.
 
     Raises:
         TrainingDiverged: a loss, parameter, reward or observation became NaN/inf (the last
@@ -529,6 +533,7 @@ def train(
         overrides=overrides,
         progress_bar=progress_bar,
         stop_after_epochs=stop_after_epochs,
+        tensorboard=tensorboard,
     )
     if result.failed is not None:
         raise TrainingDiverged(result.failed)
@@ -546,6 +551,7 @@ def train_seeds(
     progress_bar: bool = True,
     stop_after_epochs: int | None = None,
     batched_critic: bool = False,
+    tensorboard: bool = False,
 ) -> list[RunResult]:
     """Train one run per seed of ``seeds`` in this process (a *seed group*); each writes its
     own run folder (``outs[k]``), exactly the folder :func:`train` writes.
@@ -578,6 +584,10 @@ def train_seeds(
         raise ValueError(f"{len(outs)} output folders for {len(seeds)} seeds")
     # Every config is valid before anything is written (a typo creates no folder).
     _warn_partial_epoch(algo, env_id, seeds[0], total_steps, overrides)
+    if tensorboard:
+        from paper_repro.tblog import check_available
+
+        check_available()
     with contextlib.ExitStack() as locks:
         for out in outs:  # one training per run folder at a time
             locks.enter_context(exclusive_lock(out / TRAIN_LOCK, "another training"))
@@ -593,6 +603,7 @@ def train_seeds(
             progress_bar,
             stop_after_epochs,
             batched_critic,
+            tensorboard,
         )
         for out in outs:  # a finished folder keeps no lock file (an unfinished one may resume)
             if (out / "done.json").is_file():
@@ -611,6 +622,7 @@ def _train_seeds_locked(
     progress_bar: bool,
     stop_after_epochs: int | None,
     batched_critic: bool,
+    tensorboard: bool = False,
 ) -> list[RunResult]:
     _reconcile_checkpoints(outs)
     results: dict[int, RunResult] = {}
@@ -643,7 +655,20 @@ def _train_seeds_locked(
             _write_final(r)
     if any(r.epoch < r.cfg.epochs for r in runs):
         torch.set_num_threads(runs[0].cfg.torch_threads)
-        _train_level(runs, progress_bar, stop_after_epochs, batched_critic)
+        if tensorboard:
+            from paper_repro.tblog import TensorBoardLog
+
+            for r in runs:
+                # The first row this call logs; a resumed run's later events are dropped.
+                r.tensorboard = TensorBoardLog(
+                    r.out, first_step=(r.epoch + 1) * r.cfg.steps_per_epoch
+                )
+        try:
+            _train_level(runs, progress_bar, stop_after_epochs, batched_critic)
+        finally:
+            for r in runs:
+                if r.tensorboard is not None:
+                    r.tensorboard.close()
     for k, out in enumerate(outs):
         if k not in results:
             run = next(r for r in runs if r.out == out)
@@ -918,6 +943,8 @@ def _finish_epoch(
             r.out / "policy_best.safetensors", before, cfg, {"epoch": epoch, "ret_mean": r.best_ret}
         )
     write_progress(r.out / "progress.csv", r.rows)
+    if r.tensorboard is not None:
+        r.tensorboard.log(row)
     checkpoint = (epoch + 1) % cfg.checkpoint_every == 0 or last
     if checkpoint:  # phase one; _commit_checkpoints renames it once every run has written its own
         _save_checkpoint(

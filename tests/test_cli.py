@@ -16,7 +16,7 @@ from paper_repro.config import make_config
 from paper_repro.perturb import format_level, format_levels
 from paper_repro.profiles import load_profile, parse_profile
 
-COMMANDS = {"train", "evaluate", "risk", "dose", "sweep", "figures", "report", "bench"}
+COMMANDS = {"play", "train", "evaluate", "risk", "dose", "sweep", "figures", "report", "bench"}
 
 
 def _actions(parser: argparse.ArgumentParser, path: tuple[str, ...] = ("paper-repro",)):

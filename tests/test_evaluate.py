@@ -14,6 +14,7 @@ import toy_envs  # noqa: F401  (registers the toy tasks)
 from paper_repro import evaluate as ev
 from paper_repro.attacks import critic_attack, fgsm, mad_attack, policy_kl, uniform_noise
 from paper_repro.cli import main as cli_main
+from paper_repro.disturbances import authors_protocol, default_levels
 from paper_repro.envs import make_env
 from paper_repro.evaluate import (
     COLUMNS,
@@ -27,8 +28,6 @@ from paper_repro.evaluate import (
 from paper_repro.nets import Critic, GaussianActor
 from paper_repro.perturb import (
     TORSO_MASS_TODAY,
-    authors_protocol,
-    default_levels,
     default_torso_mass,
     gaussian_noise,
     scale_body_mass,

@@ -18,7 +18,6 @@ import toy_envs
 from paper_repro.cli import main as cli_main
 from paper_repro.config import make_config
 from paper_repro.profiles import (
-    DISTURBANCES,
     available_profiles,
     load_profile,
     parse_profile,
@@ -265,12 +264,6 @@ def test_tuning_profiles_use_no_seed_of_an_evaluation_profile():
         assert not set(p.seeds) & evaluation_seeds, (p.name, set(p.seeds) & evaluation_seeds)
 
 
-def test_profile_disturbances_are_evaluates():
-    from paper_repro import evaluate
-
-    assert tuple(DISTURBANCES) == tuple(evaluate.DISTURBANCES)
-
-
 def test_overrides_are_layered_profile_env_algo():
     prof = parse_profile(
         tiny_profile(
@@ -318,7 +311,7 @@ def test_overrides_are_layered_profile_env_algo():
         ({"evaluate": {"noise": {"levels": "all"}}}, 'must be "default", "authors" or'),
         ({"evaluate": {"noise": {"levels": []}}}, "non-empty list"),
         ({"evaluate": {"noise": {"levels": [-0.1]}}}, "must be >= 0"),
-        ({"evaluate": {"mass": {"levels": [0.0, 1.0]}}}, "mass scales k must be > 0"),
+        ({"evaluate": {"mass": {"levels": [0.0, 1.0]}}}, "mass scale k must be > 0"),
         ({"evaluate": {"mass": {"levels": {"Ant-v5": [1.0]}}}}, "names env 'Ant-v5'"),
         ({"evaluate": {"none": {"levels": [0.0]}}}, "none takes no levels"),
         ({"evaluate": {"noise": {"lvls": [0.1]}}}, r"unknown key.*'lvls'.*\[evaluate.noise\]"),

@@ -36,6 +36,7 @@ from paper_repro.analysis.stats import (
     wilcoxon_p,
 )
 from paper_repro.analysis.tables import markdown_table
+from paper_repro.disturbances import DISTURBANCES, UNDISTURBED
 
 TARGETS = (
     "cppo",
@@ -50,7 +51,8 @@ BASELINES = ("vpg", "trpo", "ppo", "pg-cmdp", "pg-cmdp-code")
 # The paper's Figs. 2, 3 and Appendix C; the mass claim in both mass modes (ours and the
 # authors', whose rows belong to the same claim).
 ROBUSTNESS_DISTURBANCES = ("mass", "mass-authors", "noise", "fgsm")
-CLAIM_OF_DISTURBANCE = {"mass-authors": "mass"}
+# A disturbance whose rows belong to another's claim (mass-authors: the mass claim).
+CLAIM_OF_DISTURBANCE = {n: d.claim for n, d in DISTURBANCES.items() if d.claim != n}
 
 
 STRONG_ATTACKS = ("critic", "mad")  # SA-PPO's attacks (not in the paper)
@@ -892,7 +894,7 @@ def paper_hopper_claims(
     for fam, t, b, d, metric, higher in paper_hopper_plan() + paper_hopper_exploratory_plan():
         df = (
             best
-            if d == "none"
+            if d == UNDISTURBED
             else (robust[robust["disturbance"] == d] if not robust.empty else robust)
         )
         if df.empty:
@@ -910,7 +912,7 @@ def paper_hopper_claims(
         claim = (
             "paper_number"
             if b.startswith("paper:")
-            else ("return" if d == "none" else CLAIM_OF_DISTURBANCE.get(d, d))
+            else ("return" if d == UNDISTURBED else CLAIM_OF_DISTURBANCE.get(d, d))
         )
         row = _claim_row(claim if claim in CLAIM_TEXT else "return", env, d, metric, t, b, stats)
         row["claim"] = claim
@@ -959,7 +961,9 @@ def mass_mode_agreement(claims: pd.DataFrame) -> pd.DataFrame:
         index=["env", "metric", "target", "baseline"], columns="disturbance", values=col,
         aggfunc="first", sort=False,
     )  # fmt: skip
-    wide = wide.rename(columns={"mass": "uniform", "mass-authors": "authors"}).reset_index()
+    wide = wide.rename(
+        columns={n: d.mass_mode for n, d in DISTURBANCES.items() if d.is_mass}
+    ).reset_index()
     if not {"uniform", "authors"} <= set(wide.columns):
         return pd.DataFrame(columns=MASS_MODE_COLUMNS)  # one mode only: nothing to compare
     wide = wide.dropna(subset=["uniform", "authors"])
@@ -1045,7 +1049,7 @@ def _comparison_label(target: str, baseline: str) -> str:
 
 
 def _measure_label(disturbance: str, metric: str) -> str:
-    where = f" under {disturbance}" if disturbance and disturbance != "none" else ""
+    where = f" under {disturbance}" if disturbance and disturbance != UNDISTURBED else ""
     return METRIC_NAMES.get(metric, metric) + where
 
 

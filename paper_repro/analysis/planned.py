@@ -41,6 +41,7 @@ from paper_repro.analysis.claims import (
 )
 from paper_repro.analysis.results import env_family
 from paper_repro.analysis.stats import MIN_SEEDS, N_BOOT, verdict_text
+from paper_repro.disturbances import UNDISTURBED
 from paper_repro.plan import PRIMARY, ROBUSTNESS_MEASURES, TRAINING_MEASURES, Plan, PlannedRow
 
 PLANNED_COLUMNS = [*CLAIM_COLUMNS, "family", "kind", "cells", "x", "rho"]
@@ -171,7 +172,7 @@ def planned_claims(
                 continue
         claim = (
             "return"
-            if r.disturbance == "none"
+            if r.disturbance == UNDISTURBED
             else CLAIM_OF_DISTURBANCE.get(r.disturbance, r.disturbance)
         )
         section, statement = CLAIM_TEXT.get(claim, ("plan", ""))

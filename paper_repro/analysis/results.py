@@ -47,10 +47,6 @@ ALGO_ORDER = (
 PAPER_ENV_ORDER = ("Ant", "HalfCheetah", "Walker2d", "Swimmer", "Hopper")
 
 
-UNDISTURBED_LEVEL = {"mass": 1.0, "mass-authors": 1.0}  # every other disturbance: 0.0
-MASS_DISTURBANCES = ("mass", "mass-authors")  # levels are mass scales k (ours; the authors' mode)
-
-
 FINAL_FRACTION = 0.1
 
 
@@ -86,8 +82,11 @@ def sorted_envs(envs: Iterable[str]) -> list[str]:
 
 
 def undisturbed_level(disturbance: str) -> float:
-    """The level at which ``disturbance`` changes nothing: k = 1 for mass, eps = 0 otherwise."""
-    return UNDISTURBED_LEVEL.get(disturbance, 0.0)
+    """The level at which ``disturbance`` changes nothing: k = 1 for mass, eps = 0 otherwise
+    (its entry in :mod:`paper_repro.disturbances`)."""
+    from paper_repro.disturbances import undisturbed_level as level
+
+    return level(disturbance)
 
 
 def _finite_or_nan(v: Any) -> float:
@@ -481,10 +480,10 @@ def _pick_policy(df: pd.DataFrame, policy: str | None, what: str) -> pd.DataFram
 
 def available_disturbances(results: str | os.PathLike) -> list[str]:
     """Disturbances with a merged table ``<results>/eval/<disturbance>.csv``."""
-    from paper_repro.profiles import DISTURBANCES
+    from paper_repro.disturbances import names
 
     have = {p.stem for p in (Path(results) / "eval").glob("*.csv")}
-    return [d for d in DISTURBANCES if d in have] + sorted(have - set(DISTURBANCES))
+    return [d for d in names() if d in have] + sorted(have - set(names()))
 
 
 def read_merged_table(results: str | os.PathLike, name: str, kind: str = "eval") -> pd.DataFrame:

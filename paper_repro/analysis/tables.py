@@ -29,7 +29,6 @@ import pandas as pd
 
 from paper_repro.analysis.results import (
     FINAL_FRACTION,
-    MASS_DISTURBANCES,
     algo_sort_key,
     env_family,
     final_return,
@@ -38,6 +37,7 @@ from paper_repro.analysis.results import (
     sorted_envs,
     undisturbed_level,
 )
+from paper_repro.disturbances import DISTURBANCES, is_mass
 
 # The paper's Table 1 (Ying et al., IJCAI-22, cppo-ijcai22.tex, table "performance_table"; the
 # means are also in docs/sources.md, "Published numbers"): best-policy return, mean +- std
@@ -270,7 +270,7 @@ def disturbance_curves(ev: pd.DataFrame) -> pd.DataFrame:
 
 
 def paper_mass(env_id: str, disturbance: str, k: float) -> float:
-    if disturbance not in MASS_DISTURBANCES:
+    if not is_mass(disturbance):
         return math.nan
     from paper_repro.perturb import TORSO_MASS_PAPER
 
@@ -280,10 +280,8 @@ def paper_mass(env_id: str, disturbance: str, k: float) -> float:
 
 def _largest_levels(levels: np.ndarray, disturbance: str) -> np.ndarray:
     """The largest disturbance(s) of a grid: max eps; for mass, the k with the largest |log k|."""
-    if disturbance in MASS_DISTURBANCES:
-        d = np.abs(np.log(levels))
-    else:
-        d = np.abs(levels - undisturbed_level(disturbance))
+    entry = DISTURBANCES.get(disturbance)
+    d = entry.distance(levels) if entry is not None else np.abs(levels)
     return levels[np.isclose(d, d.max(), rtol=1e-9, atol=1e-12)]
 
 
