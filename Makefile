@@ -10,9 +10,7 @@ PROFILE ?= lite
 
 $(STAMP): environment-lock.txt pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	# --no-compile: Python compiles a module when it is first imported; compiling every
-	# installed file up front took about a third of the install.
-	$(BIN)/pip install --quiet --no-compile -r environment-lock.txt
+	$(BIN)/pip install --quiet -r environment-lock.txt
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
