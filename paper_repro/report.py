@@ -18,6 +18,7 @@ import html
 import json
 import os
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -198,6 +199,15 @@ def _render(nb: Any, title: str, depth: int = 0, show_inputs: bool = False) -> s
         mermaid_js_url=f"{up}{STUB_JS}",
     )
     body, _ = exporter.from_notebook_node(nb, resources={"metadata": {"name": title}})
+    # jupyter-server-mathjax ships MathJax's STIX-Web fonts only; MathJax's default TeX fonts
+    # are missing, and every formula needing one of their glyphs (a prime, say) rendered as
+    # "Math Processing Error". Read before MathJax starts, with the template's own config.
+    fonts = (
+        '<script type="text/x-mathjax-config">MathJax.Hub.Config({"HTML-CSS": '
+        '{availableFonts: [], preferredFont: null, webFont: "STIX-Web", imageFont: null}});'
+        "</script>\n"
+    )
+    body = re.sub(r'(<script src="[^"]*MathJax\.js)', lambda m: fonts + m.group(1), body, count=1)
     back = (
         '<nav style="padding:0.6em 1em;font-family:sans-serif">'
         f'<a href="{up}index.html">&larr; all notebooks</a></nav>'
@@ -337,7 +347,11 @@ def build_api_reference(out: str | os.PathLike) -> Path:
     os.environ["PDOC_ALLOW_EXEC"] = "1"
     try:
         pdoc.render.configure(docformat="restructuredtext", footer_text="paper-repro-cppo")
-        pdoc.pdoc(*_modules(), output_directory=out)
+        with warnings.catch_warnings():
+            # Every module is named on purpose (see _modules); pdoc's walk of a package finds
+            # some of them again and warns once per module that it documents it once.
+            warnings.filterwarnings("ignore", message="The module specification .* adds a module")
+            pdoc.pdoc(*_modules(), output_directory=out)
     finally:
         if before is None:
             os.environ.pop("PDOC_ALLOW_EXEC", None)

@@ -3,8 +3,14 @@ thumbnails and one-line verdicts, and every link inside it resolves."""
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import http.server
 import json
 import re
+import shutil
+import subprocess
+import threading
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -213,3 +219,100 @@ def test_the_api_reference_documents_every_module_from_its_docstrings(tmp_path):
     assert modules - {"__init__", "__main__"} <= pages
     remote = re.findall(r'<(?:script|link)[^>]+(?:src|href)="(https?://[^"]+)"', stats)
     assert remote == []
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+# Headless, offline: no background traffic of Chromium's own, every host name but 127.0.0.1
+# (where the site is served) unresolvable and every other request sent to a closed port, so the
+# page has only the files of the site to render from.
+_OFFLINE = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+    "--proxy-server=http://127.0.0.1:9",
+    "--proxy-bypass-list=127.0.0.1",
+]
+
+
+@contextlib.contextmanager
+def _served(folder: Path):
+    """``folder`` over HTTP on a free port of 127.0.0.1: its origin."""
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(folder))
+    handler.log_message = lambda *a, **k: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def _chromium(url: str, tmp: Path) -> tuple[str, list[tuple[str, str]]]:
+    """The DOM of the page at ``url`` after its scripts ran (MathJax included), and the
+    (initiator, url) of every request Chromium started while loading it (its network log).
+    Chromium's own background requests have no page as initiator."""
+    log = tmp / "net.json"
+    done = subprocess.run(
+        [
+            CHROMIUM,
+            *_OFFLINE,
+            f"--user-data-dir={tmp / 'profile'}",
+            f"--log-net-log={log}",
+            "--virtual-time-budget=30000",
+            "--dump-dom",
+            url,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    text = log.read_text(errors="replace").rstrip().rstrip(",")
+    data = json.loads(text if text.endswith("}") else text + "]}")
+    start = data["constants"]["logEventTypes"]["URL_REQUEST_START_JOB"]
+    requests = [
+        (str(e["params"].get("initiator")), e["params"]["url"])
+        for e in data["events"]
+        if e["type"] == start and "url" in e.get("params", {})
+    ]
+    return done.stdout, requests
+
+
+def _page_requests(requests: list[tuple[str, str]], origin: str) -> tuple[list[str], list[str]]:
+    """(URLs the page asked for on its own origin, URLs it asked for anywhere else)."""
+    mine = [u for i, u in requests if i == origin or u.startswith(origin)]
+    away = [u for i, u in requests if i == origin and not u.startswith(origin)]
+    return mine, away
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium here (Debian: apt install chromium)")
+def test_in_an_offline_chromium_the_math_renders_and_no_request_leaves_the_machine(
+    report, tmp_path
+):
+    _, out = report
+    page = out / "theory_transition_bound.html"
+    assert "$" in page.read_text()  # the page has TeX for MathJax to render
+    with _served(out) as origin:
+        dom, requests = _chromium(f"{origin}/{page.name}", tmp_path / "a")
+        # A page that loads a script from a CDN is caught (the check can fail).
+        (out / "cdn.html").write_text('<script src="https://cdn.example.org/x.js"></script>')
+        try:
+            _, bad = _chromium(f"{origin}/cdn.html", tmp_path / "b")
+        finally:
+            (out / "cdn.html").unlink()
+    # MathJax ran: its rendered elements are there, and the TeX became its math scripts.
+    assert 'class="MathJax' in dom or "MathJax_CHTML" in dom, dom[:2000]
+    assert 'type="math/tex' in dom
+    assert "Math Processing Error" not in dom  # every formula rendered (its fonts are there)
+    mine, away = _page_requests(requests, origin)
+    assert any("MathJax.js" in u for u in mine), mine
+    assert away == [], away[:5]
+    assert _page_requests(bad, origin)[1] == ["https://cdn.example.org/x.js"]
