@@ -72,3 +72,15 @@ def test_the_cycle_finder_finds_a_circle():
 @pytest.mark.parametrize("base", ["paper_repro.envs", "paper_repro.risk", "paper_repro.io"])
 def test_base_modules_import_nothing_of_the_package(base):
     assert import_graph()[base] == set()
+
+
+def test_the_longest_first_list_names_tests_that_exist():
+    """conftest.LONGEST_FIRST orders the suite; a renamed test would drop out of it silently."""
+    from conftest import LONGEST_FIRST
+
+    root = PACKAGE.parent
+    for name in LONGEST_FIRST:
+        path, func = name.split("::")
+        tree = ast.parse((root / path).read_text())
+        defined = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+        assert func in defined, name
