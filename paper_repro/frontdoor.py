@@ -36,7 +36,14 @@ START = "<!-- findings:start -->"
 END = "<!-- findings:end -->"
 STUDY_FIGURES = "paper-hopper"  # figures/paper-hopper/
 STUDY_SUMMARY = "paper_hopper_summary.json"
-STUDY_RUNS = 60
+
+
+def study_runs(profile: str = STUDY_FIGURES) -> int:
+    """The runs of the study's profile (``profiles/<profile>.toml``: cells x envs x seeds)."""
+    from paper_repro.profiles import load_profile
+
+    return len(load_profile(profile).jobs())
+
 STUDY_EVIDENCE = "docs/results.md#at-the-papers-budget-hopper"
 # What the study does to a lite verdict (claims.compare_with_lite), the decided changes first.
 LITE_OUTCOMES = ("overturns", "no longer decided", "confirms", "decides", "leaves undecided")
@@ -397,7 +404,7 @@ def _study_lines(figures: Path) -> list[str]:
     summary = json.loads(path.read_text())
     done = sum(summary.get("finished_runs", {}).values())
     lines = [
-        f"**At the paper's budget** (Hopper, 10 seeds x 3M steps, {done} of {STUDY_RUNS} runs, "
+        f"**At the paper's budget** (Hopper, 10 seeds x 3M steps, {done} of {study_runs()} runs, "
         f"pre-registered; [evidence]({STUDY_EVIDENCE})). The question: does the CVaR term of "
         "the authors' CPPO (`cppo-code`) raise the final return over PPO run at the same "
         "discount (gamma 0.999)?"
@@ -582,18 +589,18 @@ def study_block(figures_dir: str | os.PathLike) -> str:
     done = sum(summary.get("finished_runs", {}).values())
     rows = summary.get("table1_hopper", [])
     status = (
-        f"**Status: {done} of {STUDY_RUNS} runs trained and evaluated** "
+        f"**Status: {done} of {study_runs()} runs trained and evaluated** "
         f"({summary.get('caption', '')})."
     )
     seeds, waiting = summary.get("analysed_seeds"), summary.get("waiting_runs", 0)
-    if seeds is not None and done < STUDY_RUNS:
+    if seeds is not None and done < study_runs():
         status += (
             f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished"
             f" in all six cells ({_seed_range(seeds)})"
         )
         runs_wait = "run of the next seed waits" if waiting == 1 else "runs of the next seed wait"
         status += f"; {waiting} finished {runs_wait} for its other cells." if waiting else "."
-    if done < STUDY_RUNS:
+    if done < study_runs():
         status += (
             " The study runs seed by seed, so a partial grid compares like with like; every"
             " verdict below is the pre-registered analysis of those runs, and with fewer than 3"

@@ -102,3 +102,21 @@ def test_missing_tensorboard_is_a_clear_error_and_writes_nothing(tmp_path, monke
     assert code != 0
     assert "pip install tensorboard" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_sweep_tensorboard_logs_every_run_it_trains(tmp_path):
+    from paper_repro.profiles import load_profile
+    from paper_repro.sweep import sweep
+
+    profile = tmp_path / "tb.toml"
+    profile.write_text(
+        'name = "tb"\nalgos = ["ppo"]\nenvs = ["toy_envs:PointTarget-v0"]\nseeds = [0, 1]\n'
+        "total_steps = 600\n[overrides]\nsteps_per_epoch = 300\nnum_envs = 2\nmax_ep_len = 30\n"
+    )
+    out = sweep(profile, jobs=1, results=tmp_path / "res", progress=False, tensorboard=True)
+    assert out.ok
+    jobs = load_profile(profile).jobs()
+    assert len(jobs) == 2
+    for job in jobs:
+        steps = [s for s, _ in _scalars(job.run_dir(tmp_path / "res"))["progress/ret_mean"]]
+        assert steps == [300, 600]
