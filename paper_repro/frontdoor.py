@@ -44,6 +44,7 @@ def study_runs(profile: str = STUDY_FIGURES) -> int:
 
     return len(load_profile(profile).jobs())
 
+
 STUDY_EVIDENCE = "docs/results.md#at-the-papers-budget-hopper"
 # What the study does to a lite verdict (claims.compare_with_lite), the decided changes first.
 LITE_OUTCOMES = ("overturns", "no longer decided", "confirms", "decides", "leaves undecided")
