@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from tiny_runs import tiny_hopper_run
 
 import toy_envs  # noqa: F401  (registers the toy tasks)
 from paper_repro import evaluate as ev
@@ -48,24 +49,9 @@ def _one_thread():
     torch.set_num_threads(threads)
 
 
-def _tiny_hopper_run(tmp_path_factory, algo: str) -> str:
-    """A tiny Hopper policy of ``algo`` (2 epochs): short episodes, cheap to evaluate."""
-    out = tmp_path_factory.mktemp(algo)
-    train(
-        algo,
-        env_id="Hopper-v5",
-        seed=0,
-        total_steps=2000,
-        out=out,
-        overrides={"steps_per_epoch": 1000, "num_envs": 2, "max_ep_len": 200, "hidden": "16"},
-        progress_bar=False,
-    )
-    return str(out)
-
-
 @pytest.fixture(scope="module")
 def hopper_run(tmp_path_factory):
-    return _tiny_hopper_run(tmp_path_factory, "ppo")
+    return tiny_hopper_run(tmp_path_factory, "ppo")
 
 
 @pytest.fixture(scope="module")
@@ -637,7 +623,7 @@ def test_a_finished_row_comes_back_at_the_level_asked_for(hopper_run, tmp_path, 
 # -- the authors' CVaR penalty on a trained run ------------------------------------------------
 @pytest.fixture(scope="module")
 def cppo_code_run(tmp_path_factory):
-    return _tiny_hopper_run(tmp_path_factory, "cppo-code")
+    return tiny_hopper_run(tmp_path_factory, "cppo-code")
 
 
 def test_penalty_activity_measures_the_authors_penalty(cppo_code_run):

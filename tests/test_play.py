@@ -5,27 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from PIL import Image
+from tiny_runs import tiny_hopper_run
 
 from paper_repro.cli import main as cli_main
 from paper_repro.evaluate import evaluate_runs
 from paper_repro.play import VIDEO_FPS, play, tile_panels, write_video
-from paper_repro.train import train
 
 
 @pytest.fixture(scope="module")
 def hopper_run(tmp_path_factory):
-    """A 2-epoch Hopper PPO policy: it falls within a few dozen steps, cheap to render."""
-    out = tmp_path_factory.mktemp("play")
-    train(
-        "ppo",
-        env_id="Hopper-v5",
-        seed=0,
-        total_steps=2000,
-        out=out,
-        overrides={"steps_per_epoch": 1000, "num_envs": 2, "max_ep_len": 200, "hidden": "16"},
-        progress_bar=False,
-    )
-    return str(out)
+    return tiny_hopper_run(tmp_path_factory, "ppo")
 
 
 def _renders() -> bool:
