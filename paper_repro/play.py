@@ -106,13 +106,7 @@ def play(
     each, in real time at about :data:`VIDEO_FPS` frames per second, cut after
     ``video_seconds`` of simulated time if given (the returns are of whole episodes).
     """
-    from paper_repro.evaluate import (
-        _check_common,
-        _check_levels,
-        _make_envs,
-        load_agent,
-        run_episodes,
-    )
+    from paper_repro.evaluate import _check_common, _check_levels, load_agent
 
     _check_common(disturbance, episodes, policy, 0.9, seed)
     if levels is None:
@@ -134,44 +128,20 @@ def play(
     rows: list[dict[str, Any]] = []
     panels: list[list[np.ndarray]] = []
     for level in levels:
-        envs = _make_envs(cfg, episodes)
-        frames: list[np.ndarray] = []
-        if out is not None:
-            envs[0].close()
-            envs[0] = _render_env(cfg.env_id, cfg.max_ep_len, size)
-
-            seen = [0]
-
-            def grab(i: int, env: Any, frames: list[np.ndarray] = frames, seen=seen) -> None:
-                if i == 0:
-                    if seen[0] % every == 0:
-                        frames.append(_first_frame(env))
-                    seen[0] += 1
-
-        try:
-            batch = run_episodes(
-                actor,
-                critic,
-                envs,
-                disturbance,
-                level,
-                eval_seed=seed,
-                deterministic=deterministic,
-                on_step=grab if out is not None else None,
-            )
-        finally:
-            for env in envs:
-                env.close()
-        for j in range(episodes):
-            rows.append(
-                {
-                    "level": level,
-                    "episode": j,
-                    "return": float(batch.returns[j]),
-                    "length": int(batch.lengths[j]),
-                    "terminated": bool(batch.terminated[j]),
-                }
-            )
+        batch, frames = _play_level(
+            (actor, critic, cfg), disturbance, level, episodes, seed, deterministic,
+            size if out is not None else None, every,
+        )  # fmt: skip
+        rows += [
+            {
+                "level": level,
+                "episode": j,
+                "return": float(batch.returns[j]),
+                "length": int(batch.lengths[j]),
+                "terminated": bool(batch.terminated[j]),
+            }
+            for j in range(episodes)
+        ]
         panels.append(frames)
     if out is not None:
         if video_seconds is not None:
@@ -180,6 +150,44 @@ def play(
         labels = [_panel_label(disturbance, level) for level in levels]
         write_video(out, tile_panels(panels, labels), sim_fps / every, every=1)
     return pd.DataFrame(rows)
+
+
+def _play_level(
+    agent: tuple[Any, Any, Any],
+    disturbance: str,
+    level: float,
+    episodes: int,
+    seed: int,
+    deterministic: bool,
+    size: int | None,
+    every: int,
+) -> tuple[Any, list[np.ndarray]]:
+    """One level's batch of episodes; with ``size``, every ``every``-th frame of episode 0."""
+    from paper_repro.evaluate import _make_envs, run_episodes
+
+    actor, critic, cfg = agent
+    envs = _make_envs(cfg, episodes)
+    frames: list[np.ndarray] = []
+    seen = [0]
+
+    def grab(i: int, env: Any) -> None:
+        if i == 0:
+            if seen[0] % every == 0:
+                frames.append(_first_frame(env))
+            seen[0] += 1
+
+    if size is not None:
+        envs[0].close()
+        envs[0] = _render_env(cfg.env_id, cfg.max_ep_len, size)
+    try:
+        batch = run_episodes(
+            actor, critic, envs, disturbance, level, eval_seed=seed,
+            deterministic=deterministic, on_step=grab if size is not None else None,
+        )  # fmt: skip
+    finally:
+        for env in envs:
+            env.close()
+    return batch, frames
 
 
 def _render_fps(env_id: str) -> float:

@@ -84,3 +84,40 @@ def test_the_longest_first_list_names_tests_that_exist():
         tree = ast.parse((root / path).read_text())
         defined = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
         assert func in defined, name
+
+
+#: Functions of the package over MAX_FUNCTION_LINES today, with their length: the theory
+#: checks (one readable function per theorem, as the notebooks show them) and the
+#: orchestration that issue "one home per concept" splits next. None may grow; a function
+#: split below the limit must leave this list (so it cannot grow back unseen).
+MAX_FUNCTION_LINES = 80
+LONG_FUNCTIONS = {
+    "sweep.py:_run_sweep": 312,
+    "cli.py:build_parser": 279,
+    "theory/lower_bound.py:check_theorem4": 173,
+    "theory/observation.py:check_theorem2": 163,
+    "train.py:_train_group": 133,
+    "theory/gradients.py:check_lagrangian_gradients": 108,
+    "profiles.py:parse_profile": 103,
+    "theory/cvar_dual.py:check_cvar_lp": 101,
+    "frontdoor.py:study_block": 100,
+    "batched.py:fit_values": 93,
+    "theory/transition.py:check_theorem1": 92,
+    "evaluate.py:_evaluate_locked": 91,
+    "rollout.py:collect_rollouts": 84,
+    "plotting.py:interval_figure": 83,
+    "evaluate.py:evaluate_runs": 82,
+}
+
+
+def test_no_function_is_longer_than_the_limit_or_than_it_was():
+    lengths = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                key = f"{path.relative_to(PACKAGE).as_posix()}:{node.name}"
+                lengths[key] = max(lengths.get(key, 0), node.end_lineno - node.lineno + 1)
+    too_long = {k: n for k, n in lengths.items() if n > LONG_FUNCTIONS.get(k, MAX_FUNCTION_LINES)}
+    assert not too_long, too_long
+    fixed = {k for k in LONG_FUNCTIONS if lengths.get(k, 0) <= MAX_FUNCTION_LINES}
+    assert not fixed, f"now within the limit; remove from LONG_FUNCTIONS: {sorted(fixed)}"
