@@ -14,7 +14,7 @@ import types
 import typing
 from collections.abc import Collection
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from paper_repro.risk import check_alpha
 
@@ -22,6 +22,9 @@ from paper_repro.risk import check_alpha
 @dataclass
 class BaseConfig:
     """Fields shared by all algorithms (rollout, critic, network, bookkeeping)."""
+
+    #: Per-environment-family defaults that replace the class defaults (explicit values win).
+    ENV_DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = {}
 
     algo: str = ""
     env_id: str = "Hopper-v5"
@@ -172,6 +175,8 @@ class CPPOCodeConfig(PPOConfig):
     settings (``CPPO_CODE_ENV_DEFAULTS``, including gamma 0.999 on Hopper and Swimmer) replace them.
     """
 
+    ENV_DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = CPPO_CODE_ENV_DEFAULTS
+
     algo: str = "cppo-code"
     alpha: float = 0.9
     beta: float = 2800.0  # target of nu
@@ -254,8 +259,10 @@ def _coerce(name: str, typ: Any, raw: Any) -> Any:
     return value
 
 
-# The algorithms with a CVaR constraint: alpha and the other CVaR settings are theirs.
-CVAR_ALGOS = ("cppo", "pg-cmdp", "cppo-code", "pg-cmdp-code")
+# The algorithms with a CVaR constraint (their configs have alpha): the CVaR settings are theirs.
+CVAR_ALGOS = tuple(
+    a for a, c in CONFIGS.items() if "alpha" in {f.name for f in dataclasses.fields(c)}
+)
 
 
 def did_you_mean(name: str, candidates: Collection[str]) -> str:
@@ -299,11 +306,8 @@ def make_config(algo: str, overrides: dict[str, Any] | None = None) -> BaseConfi
         )
     hints = typing.get_type_hints(cls)
     values = {k: _coerce(k, hints[k], v) for k, v in overrides.items()}
-    if algo == "cppo-code":
-        family_defaults = CPPO_CODE_ENV_DEFAULTS.get(
-            env_family(values.get("env_id", cls.env_id)), {}
-        )
-        values = {**family_defaults, **values}
+    family_defaults = cls.ENV_DEFAULTS.get(env_family(values.get("env_id", cls.env_id)), {})
+    values = {**family_defaults, **values}
     values.update(_time_limit(values.get("env_id", cls.env_id), values))
     cfg = cls(**values)
     validate(cfg)

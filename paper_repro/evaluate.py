@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from paper_repro.algos import ALGORITHMS
 from paper_repro.config import BaseConfig
 from paper_repro.disturbances import check_levels, default_levels
 from paper_repro.disturbances import get as get_disturbance
@@ -779,7 +780,8 @@ def _risk_rows(
 
 
 # -- how the authors' CVaR penalty acts -------------------------------------------------------
-PENALTY_ALGOS = ("cppo-code",)
+# The algorithms whose class says it penalises advantages per step (cppo-code).
+PENALTY_ALGOS = tuple(name for name, cls in ALGORITHMS.items() if cls.PER_STEP_PENALTY)
 
 
 def penalty_activity(

@@ -16,7 +16,7 @@ every path ending at or after p. Our E copies are treated as one buffer in copy-
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -48,6 +48,7 @@ def whole_buffer_multiplicity(rollout: Rollout) -> np.ndarray:
 
 class CPPOCode(PPO):
     cfg: CPPOCodeConfig
+    PER_STEP_PENALTY: ClassVar[bool] = True
 
     def __init__(self, cfg: CPPOCodeConfig, spec: EnvSpec):
         super().__init__(cfg, spec)
