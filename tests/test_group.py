@@ -237,3 +237,23 @@ def test_cli_trains_a_seed_group(tmp_path, capsys):
     assert (tmp_path / "g" / "seed0" / "done.json").exists()
     assert (tmp_path / "g" / "seed1" / "done.json").exists()
     assert main(args) == 0 and "already complete" in capsys.readouterr().out
+
+
+def test_runs_of_two_cpu_kinds_are_not_compared():
+    import pandas as pd
+
+    from paper_repro.analysis.results import UNKNOWN_CPU, check_one_trainer, cpu_of
+    from paper_repro.train import cpu_info
+
+    here = cpu_of({"cpu": cpu_info()})
+    assert here != UNKNOWN_CPU and cpu_info()["model"] in here
+    assert cpu_of({}) == UNKNOWN_CPU  # a run older than the record
+    xeon = cpu_of({"cpu": {"model": "Intel Xeon", "avx512f": True, "avx2": True, "fma": True}})
+    assert xeon == "Intel Xeon (avx2 avx512f fma)"
+    runs = pd.DataFrame(
+        {"algo": ["ppo", "cppo-code", "ppo"], "trainer": ["reference"] * 3, "cpu": [here] * 3}
+    )
+    check_one_trainer(runs)
+    check_one_trainer(runs.assign(cpu=[here, UNKNOWN_CPU, here]))  # unknown: not counted
+    with pytest.raises(ValueError, match="2 kinds of CPU"):
+        check_one_trainer(runs.assign(cpu=[here, xeon, here]))

@@ -198,6 +198,7 @@ RUN_COLUMNS = [
     "base_algo",
     "gamma",
     "trainer",
+    "cpu",
 ]
 # Trainers whose runs may be compared with each other: the single-seed trainer and seed groups
 # with the exact critic fit give the same numbers bit for bit (tests/test_group.py); the batched
@@ -212,11 +213,36 @@ def trainer_of(meta: Mapping[str, Any]) -> str:
     return BATCHED_TRAINER if t.get("batched_critic") else REFERENCE_TRAINER
 
 
+UNKNOWN_CPU = "unknown"
+
+
+def cpu_of(meta: Mapping[str, Any]) -> str:
+    """The kind of CPU a run was trained on, from its ``meta.json``: the model and the flags
+    that change float results (runs older than the record: :data:`UNKNOWN_CPU`)."""
+    cpu = meta.get("cpu")
+    if not isinstance(cpu, Mapping) or not cpu.get("model"):
+        return UNKNOWN_CPU
+    flags = [k for k in sorted(cpu) if k != "model" and cpu[k] is True]
+    return f"{cpu['model']} ({' '.join(flags) or 'no listed flags'})"
+
+
 def check_one_trainer(runs: pd.DataFrame) -> None:
-    """Raise ValueError if ``runs`` (:func:`list_runs`) mixes trainers: their runs may not be
-    compared in one claim until the trainers are shown equivalent."""
+    """Raise ValueError if ``runs`` (:func:`list_runs`) mixes trainers, or runs trained on two
+    kinds of CPU (which train other numbers from the first epoch, docs/performance.md): their
+    runs may not be compared in one claim until shown equivalent. Runs without a CPU record
+    (older than it) are not counted against the others."""
     if runs.empty or "trainer" not in runs:
         return
+    if "cpu" in runs:
+        cpus = sorted(set(runs["cpu"]) - {UNKNOWN_CPU})
+        if len(cpus) > 1:
+            by = runs.groupby("cpu")["algo"].unique().to_dict()
+            raise ValueError(
+                f"these results mix runs trained on {len(cpus)} kinds of CPU ("
+                + "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in by.items())
+                + "); one CPU kind trains other numbers than another from the first epoch, so "
+                "retrain the runs of one kind on the other (benchmarks/same_trainer.py tells)"
+            )
     kinds = sorted(set(runs["trainer"]))
     if len(kinds) > 1:
         by = runs.groupby("trainer")["algo"].unique().to_dict()
@@ -278,6 +304,7 @@ def list_runs(
                 "base_algo": cfg["algo"],
                 "gamma": float(cfg.get("gamma", math.nan)),
                 "trainer": trainer_of(meta),
+                "cpu": cpu_of(meta),
             }
         )
     df = pd.DataFrame(rows, columns=RUN_COLUMNS)
