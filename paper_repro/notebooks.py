@@ -57,9 +57,24 @@ PROFILE_FIGURES: dict[str, tuple[str, ...]] = {
         "paper_hopper",
     ),
     "dose-hopper": ("fig1_training_curves", "multipliers", "compute", "dose_hopper"),
+    "paper-rest": (
+        "fig1_training_curves",
+        "table1_best_returns",
+        "fig2_mass",
+        "fig3_observation_noise",
+        "fig4_fgsm",
+        "fig5_strong_attacks",
+        "multipliers",
+        "compute",
+        "paper_rest",
+    ),
 }
 # Notebooks that belong to one of those profiles only (not run for the main profile).
-PROFILE_ONLY_NOTEBOOKS = {"paper_hopper": "paper-hopper", "dose_hopper": "dose-hopper"}
+PROFILE_ONLY_NOTEBOOKS = {
+    "paper_hopper": "paper-hopper",
+    "dose_hopper": "dose-hopper",
+    "paper_rest": "paper-rest",
+}
 
 
 def study_results_complete(profile: str, results_root: Path = REPO / "results") -> bool:

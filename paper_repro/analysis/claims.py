@@ -10,7 +10,7 @@ The overview and markdown renderings are here too. To change how a verdict is de
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -828,6 +828,26 @@ def complete_seeds(
 
     common = [seeds(best, c) & seeds(evaluated, c) for c in cells]
     return sorted(set.intersection(*common)) if common else []
+
+
+def cells_by_env(profile: Any) -> dict[str, list[str]]:
+    """Each task of a profile with the cells (algorithm or variant labels) it trains, in the
+    profile's order (a profile's ``env_algos`` may give tasks different cells)."""
+    out: dict[str, list[str]] = {}
+    for job in profile.jobs():
+        cells = out.setdefault(job.env_id, [])
+        if job.label not in cells:
+            cells.append(job.label)
+    return out
+
+
+def keep_seeds_by_env(df: pd.DataFrame, seeds: Mapping[str, Sequence[int]]) -> pd.DataFrame:
+    """The rows of ``df`` (with ``env_id`` and ``seed``) whose seed is listed for its task;
+    a frame without those columns as it is."""
+    if df.empty or not {"env_id", "seed"} <= set(df.columns):
+        return df
+    keep = [int(s) in set(seeds.get(e, ())) for e, s in zip(df["env_id"], df["seed"], strict=True)]
+    return df[np.asarray(keep, dtype=bool)].reset_index(drop=True)
 
 
 def keep_complete_seeds(
