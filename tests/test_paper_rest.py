@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 
 import pandas as pd
-
 import test_analysis as TA
-from paper_repro.notebooks import NOTEBOOKS, run_notebook
 from test_sweep import toml_dumps
+
+from paper_repro.notebooks import NOTEBOOKS, run_notebook
 
 ENVS = ("Ant-v5", "Walker2d-v5")
 
