@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import ast
-import re
 from pathlib import Path
 
 import numpy as np
@@ -113,11 +112,21 @@ def prof_dict() -> dict:
 # A registered disturbance's name, compared or listed as a dispatch ("none" and "uniform" are
 # also the names of other things, a config value and a mass mode: caught when the compared
 # value is a disturbance).
-_NAMES = "none|mass|mass-authors|noise|fgsm|critic|mad|uniform"
-_DISPATCH = re.compile(rf"""(==|!=|\bin)\s*\(?\s*["']({_NAMES})["']""")
-_AMBIGUOUS = ("none", "uniform")
+_NAMES = {"none", "mass", "mass-authors", "noise", "fgsm", "critic", "mad", "uniform"}
+_AMBIGUOUS = {"none", "uniform"}
 # Lists of which disturbances a claim or a study covers: definitions, not dispatch.
 _DEFINITIONS = {"analysis/claims.py", "analysis/dose.py", "disturbances.py"}
+
+
+def _compared_names(node: ast.Compare) -> set[str]:
+    """The string constants a comparison tests against, directly or in a literal collection."""
+    found = set()
+    for c in node.comparators:
+        items = c.elts if isinstance(c, ast.Tuple | ast.List | ast.Set) else [c]
+        found |= {
+            i.value for i in items if isinstance(i, ast.Constant) and isinstance(i.value, str)
+        }
+    return found & _NAMES
 
 
 def test_no_module_dispatches_on_a_disturbance_name_outside_the_registry():
@@ -126,12 +135,9 @@ def test_no_module_dispatches_on_a_disturbance_name_outside_the_registry():
         rel = path.relative_to(PACKAGE).as_posix()
         if rel in _DEFINITIONS:
             continue
-        source = path.read_text()
-        for node in ast.walk(ast.parse(source)):
-            if isinstance(node, ast.Compare):
-                text = ast.get_source_segment(source, node) or ""
-                left = ast.get_source_segment(source, node.left) or ""
-                found = _DISPATCH.search(text)
-                if found and (found.group(2) not in _AMBIGUOUS or "dist" in left):
-                    offenders.append(f"{rel}:{node.lineno}: {text}")
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Compare) and (names := _compared_names(node)):
+                left = ast.unparse(node.left)
+                if names - _AMBIGUOUS or "dist" in left:
+                    offenders.append(f"{rel}:{node.lineno}: {ast.unparse(node)}")
     assert not offenders, "\n".join(offenders)
