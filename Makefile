@@ -10,7 +10,11 @@ PROFILE ?= lite
 
 $(STAMP): environment-lock.txt pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet -r environment-lock.txt
+	# The lock pins every package (--no-deps: nothing to resolve). pip compiles the installed
+	# files on one core; compileall does it on every core instead (the bytecode must exist:
+	# with PYTHONDONTWRITEBYTECODE set, every process would otherwise compile torch again).
+	$(BIN)/pip install --quiet --no-deps --no-compile -r environment-lock.txt
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
