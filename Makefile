@@ -14,7 +14,8 @@ $(STAMP): environment-lock.txt pyproject.toml
 	# files on one core; compileall does it on every core instead (the bytecode must exist:
 	# with PYTHONDONTWRITEBYTECODE set, every process would otherwise compile torch again).
 	$(BIN)/pip install --quiet --no-deps --no-compile -r environment-lock.txt
-	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null
+	# (Its exit status is ignored, as pip ignores it: torch ships a Python 3.12-only test file.)
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
