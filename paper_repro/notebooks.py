@@ -43,31 +43,21 @@ STUDY_NOTEBOOKS = {
 # from their results as they are (they are never swept here: they take many hours, and a
 # partial grid is shown as partial: every title says how many seeds made it), and the
 # notebooks each runs. The ablation notebook reads the profile's own 2 x 2 cells.
+# The notebooks of a study at the paper's budget (figures of the paper's kind, per profile).
+_BUDGET_STUDY_FIGURES = (
+    "fig1_training_curves",
+    "table1_best_returns",
+    "fig2_mass",
+    "fig3_observation_noise",
+    "fig4_fgsm",
+    "fig5_strong_attacks",
+    "multipliers",
+    "compute",
+)
 PROFILE_FIGURES: dict[str, tuple[str, ...]] = {
-    "paper-hopper": (
-        "fig1_training_curves",
-        "table1_best_returns",
-        "fig2_mass",
-        "fig3_observation_noise",
-        "fig4_fgsm",
-        "fig5_strong_attacks",
-        "multipliers",
-        "compute",
-        "ablation_discount",
-        "paper_hopper",
-    ),
+    "paper-hopper": (*_BUDGET_STUDY_FIGURES, "ablation_discount", "paper_hopper"),
     "dose-hopper": ("fig1_training_curves", "multipliers", "compute", "dose_hopper"),
-    "paper-rest": (
-        "fig1_training_curves",
-        "table1_best_returns",
-        "fig2_mass",
-        "fig3_observation_noise",
-        "fig4_fgsm",
-        "fig5_strong_attacks",
-        "multipliers",
-        "compute",
-        "paper_rest",
-    ),
+    "paper-rest": (*_BUDGET_STUDY_FIGURES, "paper_rest"),
 }
 # Notebooks that belong to one of those profiles only (not run for the main profile).
 PROFILE_ONLY_NOTEBOOKS = {
