@@ -327,10 +327,6 @@ def run_episodes(
 
 
 # -- validation -------------------------------------------------------------------------------
-def _check_levels(disturbance: str, levels: Sequence[float]) -> list[float]:
-    return check_levels(disturbance, levels)
-
-
 def _check_common(disturbance: str, episodes: int, policy: str, alpha: float, seed: int) -> None:
     get_disturbance(disturbance)  # ValueError naming the registered ones
     if int(episodes) != episodes or episodes < 1:
@@ -469,7 +465,7 @@ def evaluate_runs(
     _check_common(disturbance, episodes, policy, alpha, seed)
     episodes, seed = int(episodes), int(seed)
     if levels is not None:
-        levels = _check_levels(disturbance, levels)
+        levels = check_levels(disturbance, levels)
     run_dirs = [str(r) for r in run_dirs]
     if not run_dirs:
         raise ValueError("no run folders given")

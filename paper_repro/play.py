@@ -106,14 +106,15 @@ def play(
     each, in real time at about :data:`VIDEO_FPS` frames per second, cut after
     ``video_seconds`` of simulated time if given (the returns are of whole episodes).
     """
-    from paper_repro.evaluate import _check_common, _check_levels, load_agent
+    from paper_repro.disturbances import check_levels
+    from paper_repro.evaluate import _check_common, load_agent
 
     _check_common(disturbance, episodes, policy, 0.9, seed)
     if levels is None:
         if disturbance != UNDISTURBED:
             raise ValueError(f"--disturbance {disturbance} needs --levels")
         levels = [undisturbed_level(disturbance)]
-    levels = _check_levels(disturbance, levels)
+    levels = check_levels(disturbance, levels)
     if int(size) != size or not 16 <= size <= 1024:
         raise ValueError(f"size must be an integer number of pixels in [16, 1024]; got {size!r}")
     out = _check_video(video)
@@ -123,7 +124,7 @@ def play(
     if out is not None:
         os.environ.setdefault("MUJOCO_GL", "egl")
     # Render only the frames the video keeps (software rendering is the slow part).
-    sim_fps = _render_fps(cfg.env_id)
+    sim_fps = _render_fps(cfg.env_id) if out is not None else float(VIDEO_FPS)  # video only
     every = max(1, math.ceil(sim_fps / VIDEO_FPS))
     rows: list[dict[str, Any]] = []
     panels: list[list[np.ndarray]] = []

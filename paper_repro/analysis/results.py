@@ -226,6 +226,12 @@ def cpu_of(meta: Mapping[str, Any]) -> str:
     return f"{cpu['model']} ({' '.join(flags) or 'no listed flags'})"
 
 
+def _cells_by(runs: pd.DataFrame, column: str) -> str:
+    """``"<value>: <cells>; ..."``: the cells (algo labels) of each value of ``column``."""
+    by = runs.groupby(column)["algo"].unique().to_dict()
+    return "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in by.items())
+
+
 def check_one_trainer(runs: pd.DataFrame) -> None:
     """Raise ValueError if ``runs`` (:func:`list_runs`) mixes trainers, or runs trained on two
     kinds of CPU (which train other numbers from the first epoch, docs/performance.md): their
@@ -236,19 +242,17 @@ def check_one_trainer(runs: pd.DataFrame) -> None:
     if "cpu" in runs:
         cpus = sorted(set(runs["cpu"]) - {UNKNOWN_CPU})
         if len(cpus) > 1:
-            by = runs.groupby("cpu")["algo"].unique().to_dict()
             raise ValueError(
                 f"these results mix runs trained on {len(cpus)} kinds of CPU ("
-                + "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in by.items())
+                + _cells_by(runs, "cpu")
                 + "); one CPU kind trains other numbers than another from the first epoch, so "
                 "retrain the runs of one kind on the other (benchmarks/same_trainer.py tells)"
             )
     kinds = sorted(set(runs["trainer"]))
     if len(kinds) > 1:
-        by = runs.groupby("trainer")["algo"].unique().to_dict()
         raise ValueError(
             f"these results mix runs of two trainers ({', '.join(kinds)}: "
-            + "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in by.items())
+            + _cells_by(runs, "trainer")
             + "); claims compare runs of one trainer only until the trainers are shown equivalent"
         )
 
