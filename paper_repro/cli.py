@@ -374,71 +374,96 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_eval_options(p: argparse.ArgumentParser, episodes_default: int | None) -> None:
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (paper-repro train)")
-    p.add_argument(
-        "--episodes",
-        type=int,
-        default=episodes_default,
-        help="episodes per row, played in parallel env copies (default 10)",
-    )
-    p.add_argument("--deterministic", action="store_true", help="act with the mean action")
-    p.add_argument(
-        "--policy",
-        default="final",
-        choices=["final", "best"],
-        help="policy_final (default) or policy_best (the best epoch's) of each run",
-    )
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed")
-    p.add_argument("--alpha", type=float, default=0.9, help="CVaR level of ret_cvar")
-    p.add_argument("--out", required=True, help="CSV file")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
 TENSORBOARD_HELP = (
     "also log each epoch's progress.csv row to RUN/tensorboard (view: tensorboard --logdir "
     "...); needs the tensorboard package (pip install tensorboard); no number changes"
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="paper-repro", description=__doc__)
-    p.add_argument("--debug", action="store_true", help="on an error, show the full traceback")
-    sub = p.add_subparsers(
-        dest="command", required=True, metavar="COMMAND", help="one of the commands below"
+def _add_tensorboard_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
+
+
+def _add_deterministic_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--deterministic", action="store_true", help="act with the mean action")
+
+
+def _add_progress_bar_option(parser: argparse.ArgumentParser) -> None:
+    # dose and sweep declare their own --no-progress: there it also changes what is printed
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _add_debug_option(parser: argparse.ArgumentParser, *, after_command: bool) -> None:
+    # Given after the command's name, an absent --debug must not reset one given before it.
+    unset = {"default": argparse.SUPPRESS} if after_command else {}
+    parser.add_argument(
+        "--debug", action="store_true", help="on an error, show the full traceback", **unset
     )
 
-    t = sub.add_parser(
+
+def _add_eval_options(parser: argparse.ArgumentParser, episodes_default: int | None) -> None:
+    parser.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (paper-repro train)"
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=episodes_default,
+        help="episodes per row, played in parallel env copies (default 10)",
+    )
+    _add_deterministic_option(parser)
+    parser.add_argument(
+        "--policy",
+        default="final",
+        choices=["final", "best"],
+        help="policy_final (default) or policy_best (the best epoch's) of each run",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    parser.add_argument("--alpha", type=float, default=0.9, help="CVaR level of ret_cvar")
+    parser.add_argument("--out", required=True, help="CSV file")
+    _add_progress_bar_option(parser)
+
+
+# argparse does not export the type add_subparsers returns: its private name, once
+Subcommands = argparse._SubParsersAction
+
+
+def _add_train_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
         "train",
         help="train one (algorithm, env, seed), or several seeds in one process (--seeds)",
     )
-    t.add_argument(
+    parser.add_argument(
         "--algo",
         required=True,
         type=_algorithm,
         metavar="ALGO",
         help=f"the algorithm: {', '.join(CONFIGS)}",
     )
-    t.add_argument(
+    parser.add_argument(
         "--env", default="Hopper-v5", help="Gymnasium id, e.g. Hopper-v5 or module:Env-v0"
     )
-    t.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
-    t.add_argument(
+    parser.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
+    parser.add_argument(
         "--seeds",
         default=None,
         help="a seed group in one process, e.g. 0-9: --out DIR gets DIR/seed<k>, each an "
         "ordinary run folder, bit for bit the run of that seed alone",
     )
-    t.add_argument(
+    parser.add_argument(
         "--batched-critic",
         action="store_true",
         help="with --seeds: fit the critics of all seeds as one batched computation (faster; "
         "equal to the single-seed runs to float rounding only)",
     )
-    t.add_argument("--total-steps", type=int, default=None, help="environment steps (default 3M)")
-    t.add_argument("--out", required=True, help="run folder (with --seeds: the group's folder)")
-    t.add_argument("--resume", action="store_true", help="continue an unfinished run in --out")
-    t.add_argument(
+    parser.add_argument(
+        "--total-steps", type=int, default=None, help="environment steps (default 3M)"
+    )
+    parser.add_argument(
+        "--out", required=True, help="run folder (with --seeds: the group's folder)"
+    )
+    parser.add_argument("--resume", action="store_true", help="continue an unfinished run in --out")
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -446,59 +471,67 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a config field (repeatable), e.g. gamma=0.995 or hidden=64,64; alpha and "
         f"the other CVaR settings belong to {', '.join(CVAR_ALGOS)}",
     )
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
-    t.set_defaults(func=_train)
+    _add_progress_bar_option(parser)
+    _add_tensorboard_option(parser)
+    parser.set_defaults(func=_train)
 
-    b = sub.add_parser("bench", help="training throughput side by side (benchmarks/throughput.py)")
-    b.add_argument(
+
+def _add_bench_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
+        "bench", help="training throughput side by side (benchmarks/throughput.py)"
+    )
+    parser.add_argument(
         "--env",
         nargs="+",
         default=["Hopper-v5"],
         help="environments to measure (default Hopper-v5)",
     )
-    b.add_argument("--steps", type=int, default=40_000, help="training steps per measurement")
-    b.add_argument(
+    parser.add_argument("--steps", type=int, default=40_000, help="training steps per measurement")
+    parser.add_argument(
         "--out",
         default="benchmarks/results/throughput.json",
         help="JSON file of the measurements (default benchmarks/results/throughput.json)",
     )
-    b.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 even if installed")
-    b.add_argument(
+    parser.add_argument(
+        "--no-sb3", action="store_true", help="skip Stable-Baselines3 even if installed"
+    )
+    parser.add_argument(
         "--group",
         type=int,
         default=0,
         help="also measure seed groups of this many seeds in one process (e.g. 10) against two "
         "single-seed jobs in parallel",
     )
-    b.add_argument(
+    parser.add_argument(
         "--group-algos",
         nargs="+",
         default=["cppo", "ppo", "trpo", "vpg"],
         help="algorithms of the --group measurement (default cppo ppo trpo vpg)",
     )
-    b.set_defaults(func=_bench)
+    parser.set_defaults(func=_bench)
 
-    e = sub.add_parser(
+
+def _add_evaluate_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
         "evaluate",
         help="returns under a mass change, observation noise or an observation attack",
         description="One CSV row per (run, level); resumable: rows already in --out are kept.",
     )
-    _add_eval_options(e, None)
-    e.add_argument(
+    _add_eval_options(parser, None)
+    parser.add_argument(
         "--disturbance",
         required=True,
         help="none, mass (mass and inertia, constants recomputed), mass-authors (masses only, "
         "as the authors' test_mass.py), noise, fgsm, critic, mad or uniform",
     )
-    e.add_argument(
+    parser.add_argument(
         "--levels",
         type=float,
         nargs="+",
         default=None,
         help="mass scales k (mass) or eps in raw observation units (others); default per env",
     )
-    e.add_argument(
+    parser.add_argument(
         "--protocol",
         choices=["authors"],
         default=None,
@@ -506,15 +539,19 @@ def build_parser() -> argparse.ArgumentParser:
         "linspace(0, 0.4, 100), attack eps linspace(0, 0.2, 100), 5 episodes (explicit "
         "--levels/--episodes win)",
     )
-    e.set_defaults(func=_evaluate)
+    parser.set_defaults(func=_evaluate)
 
-    r = sub.add_parser(
+
+def _add_risk_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
         "risk", help="return, CVaR and value function range (critic and Monte Carlo) per run"
     )
-    _add_eval_options(r, 10)
-    r.set_defaults(func=_risk)
+    _add_eval_options(parser, 10)
+    parser.set_defaults(func=_risk)
 
-    pl = sub.add_parser(
+
+def _add_play_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
         "play",
         help="watch a trained policy: a few episodes' returns, and a GIF or MP4 (--video)",
         description="Play the evaluation protocol's episodes of one run's policy (the same seeds: "
@@ -522,31 +559,33 @@ def build_parser() -> argparse.ArgumentParser:
         "--video renders episode 0 of each level off-screen, side by side (MUJOCO_GL=egl by "
         "default; osmesa also works).",
     )
-    pl.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (paper-repro train)")
-    pl.add_argument("--episodes", type=int, default=3, help="episodes per level (default 3)")
-    pl.add_argument("--disturbance", default="none", help="as in evaluate (default none)")
-    pl.add_argument(
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (paper-repro train)")
+    parser.add_argument("--episodes", type=int, default=3, help="episodes per level (default 3)")
+    parser.add_argument("--disturbance", default="none", help="as in evaluate (default none)")
+    parser.add_argument(
         "--levels", type=float, nargs="+", default=None, help="mass scales k or eps, as evaluate"
     )
-    pl.add_argument(
+    parser.add_argument(
         "--policy",
         default="final",
         choices=["final", "best"],
         help="policy_final (default) or policy_best of the run",
     )
-    pl.add_argument("--deterministic", action="store_true", help="act with the mean action")
-    pl.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
-    pl.add_argument("--video", default=None, metavar="FILE", help="write FILE.gif or FILE.mp4")
-    pl.add_argument("--size", type=int, default=240, help="pixels per panel side (default 240)")
-    pl.add_argument(
+    _add_deterministic_option(parser)
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    parser.add_argument("--video", default=None, metavar="FILE", help="write FILE.gif or FILE.mp4")
+    parser.add_argument("--size", type=int, default=240, help="pixels per panel side (default 240)")
+    parser.add_argument(
         "--video-seconds",
         type=float,
         default=None,
         help="cut the video after this many simulated seconds (default: whole episodes)",
     )
-    pl.set_defaults(func=_play)
+    parser.set_defaults(func=_play)
 
-    d = sub.add_parser(
+
+def _add_dose_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
         "dose",
         help="how much each run's CVaR penalty acts on its final policy: RESULTS/dose.csv",
         description="For every finished run of a results folder, the share of steps the "
@@ -554,132 +593,167 @@ def build_parser() -> argparse.ArgumentParser:
         "without the penalty), with the share held at its cap and its size against the "
         "advantages' spread. Resumable; a row is redone when its run's final policy changed.",
     )
-    d.add_argument("results", metavar="RESULTS", help="a results folder (results/<profile>)")
-    d.add_argument("--epochs", type=int, default=5, help="fresh epochs per run (default 5)")
-    d.add_argument("--no-progress", action="store_true", help="print nothing per run")
-    d.set_defaults(func=_dose)
+    parser.add_argument("results", metavar="RESULTS", help="a results folder (results/<profile>)")
+    parser.add_argument("--epochs", type=int, default=5, help="fresh epochs per run (default 5)")
+    parser.add_argument("--no-progress", action="store_true", help="print nothing per run")
+    parser.set_defaults(func=_dose)
 
-    f = sub.add_parser(
+
+def _add_figures_parser(subcommands: Subcommands) -> None:
+    # --profile, --results and --jobs are also sweep's, but with other defaults and help
+    # (figures has a default profile, sweep requires one), so each command declares its own.
+    parser = subcommands.add_parser(
         "figures",
         help="sweep a profile, then run the notebooks with papermill, writing figures/",
         description="Sweep the profile (complete runs are skipped), run every notebook and write "
         "its figures, tables and summary. Into the shipped figures/ only without --quick and "
         "--figures-dir; then the README's findings block is rewritten from them.",
     )
-    f.add_argument(
+    parser.add_argument(
         "--profile",
         default="smoke",
         help="profile whose results the experiment notebooks read: a name in profiles/ or a "
         "path (default smoke; `make figures` passes lite)",
     )
-    f.add_argument(
+    parser.add_argument(
         "--figures-dir",
         default=None,
         help="where figures go (default: figures/, or build/quick-figures/ with --quick)",
     )
-    f.add_argument(
+    parser.add_argument(
         "--notebooks-dir",
         default=None,
         help="where the executed notebooks go (default: build/notebooks/ for figures/, else "
         "<figures-dir>/notebooks)",
     )
-    f.add_argument(
+    parser.add_argument(
         "--quick",
         action="store_true",
         help="small parameters (seconds per notebook); figures say QUICK RUN and go to "
         "build/quick-figures/ unless --figures-dir names a folder",
     )
-    f.add_argument("--only", nargs="*", default=None, help="notebook names to run")
-    f.add_argument("--results", default=None, help="results folder (default results/<profile>)")
-    f.add_argument("--jobs", type=int, default=None, help="parallel sweep jobs (default: cores)")
-    f.add_argument("--no-sweep", action="store_true", help="use the results as they are")
-    f.add_argument(
+    parser.add_argument("--only", nargs="*", default=None, help="notebook names to run")
+    parser.add_argument(
+        "--results", default=None, help="results folder (default results/<profile>)"
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=None, help="parallel sweep jobs (default: cores)"
+    )
+    parser.add_argument("--no-sweep", action="store_true", help="use the results as they are")
+    parser.add_argument(
         "--envs",
         nargs="+",
         default=None,
         help="experiment figures of these tasks only (e.g. Hopper-v5)",
     )
-    f.add_argument(
+    parser.add_argument(
         "--algos", nargs="+", default=None, help="experiment figures of these algorithms only"
     )
-    f.set_defaults(func=_figures)
+    parser.set_defaults(func=_figures)
 
-    s = sub.add_parser(
+
+def _add_sweep_parser(subcommands: Subcommands) -> None:
+    parser = subcommands.add_parser(
         "sweep",
         help="train and evaluate every missing (algorithm, env, seed) of a profile",
         description="Train and evaluate every (algorithm, env, seed) of a profile that is not "
         "done yet: complete runs are skipped, unfinished ones resumed. Exits 1 if a job failed.",
     )
-    s.add_argument(
+    parser.add_argument(
         "--profile", required=True, help="profiles/<name>.toml (smoke, lite, paper) or a path"
     )
-    s.add_argument(
+    parser.add_argument(
         "--executor",
         choices=["local", "ray"],
         default="local",
         help="local worker processes (default) or Ray tasks",
     )
-    s.add_argument(
+    parser.add_argument(
         "--jobs", type=int, default=None, help="tasks at once (default: the number of cores)"
     )
-    s.add_argument(
+    parser.add_argument(
         "--address", default=None, help="Ray cluster address (default: start a local Ray instance)"
     )
-    s.add_argument(
+    parser.add_argument(
         "--results",
         default=None,
         help="results folder (default results/<profile>; for a profile given as a path, "
         "results/<name> beside the profile file)",
     )
-    s.add_argument(
+    parser.add_argument(
         "--dry-run",
         action="store_true",
         help="list the jobs and their state (pending, trained, evaluated, failed) and stop",
     )
-    s.add_argument(
+    parser.add_argument(
         "--seeds-per-process",
         type=int,
         default=None,
         help="train up to this many seeds of one (algorithm, env, config) in one process "
         "(default: the profile's seeds_per_process, 1)",
     )
-    s.add_argument("--no-progress", action="store_true", help="log lines only, no progress bar")
-    s.add_argument("--tensorboard", action="store_true", help=TENSORBOARD_HELP)
-    s.set_defaults(func=_sweep)
+    parser.add_argument(
+        "--no-progress", action="store_true", help="log lines only, no progress bar"
+    )
+    _add_tensorboard_option(parser)
+    parser.set_defaults(func=_sweep)
 
+
+def _add_report_parser(subcommands: Subcommands) -> None:
     from paper_repro.notebooks import BUILD
     from paper_repro.report import REPORT
 
-    rp = sub.add_parser(
+    parser = subcommands.add_parser(
         "report",
         help="the executed notebooks of the last `figures` as a static site (index.html)",
         description="Render the executed notebooks into one HTML page each, with an index of "
         "their headline figures and one-line verdicts. Exits 1 if a notebook has error outputs.",
     )
-    rp.add_argument(
+    parser.add_argument(
         "--notebooks-dir",
         default=str(BUILD),
         help="the executed notebooks (default build/notebooks/, what `make figures` ran)",
     )
-    rp.add_argument("--out", default=str(REPORT), help="the report folder (default build/report/)")
-    rp.add_argument(
+    parser.add_argument(
+        "--out", default=str(REPORT), help="the report folder (default build/report/)"
+    )
+    parser.add_argument(
         "--figures-dir",
         default=None,
         help="summaries and figures of notebooks that do not name their figures folder",
     )
-    rp.add_argument(
+    parser.add_argument(
         "--show-inputs", action="store_true", help="show the code cells (hidden by default)"
     )
-    rp.add_argument("--no-api", action="store_true", help="leave out the API reference (pdoc)")
-    rp.set_defaults(func=_report)
-    for command in sub.choices.values():  # --debug also after the command's name
-        command.add_argument(
-            "--debug",
-            action="store_true",
-            default=argparse.SUPPRESS,
-            help="on an error, show the full traceback",
-        )
-    return p
+    parser.add_argument("--no-api", action="store_true", help="leave out the API reference (pdoc)")
+    parser.set_defaults(func=_report)
+
+
+# In this order in `paper-repro --help`.
+SUBCOMMAND_PARSERS = (
+    _add_train_parser,
+    _add_bench_parser,
+    _add_evaluate_parser,
+    _add_risk_parser,
+    _add_play_parser,
+    _add_dose_parser,
+    _add_figures_parser,
+    _add_sweep_parser,
+    _add_report_parser,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="paper-repro", description=__doc__)
+    _add_debug_option(parser, after_command=False)
+    subcommands = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", help="one of the commands below"
+    )
+    for add_subcommand_parser in SUBCOMMAND_PARSERS:
+        add_subcommand_parser(subcommands)
+    for command in subcommands.choices.values():  # --debug also after the command's name
+        _add_debug_option(command, after_command=True)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

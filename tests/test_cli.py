@@ -5,18 +5,21 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from test_sweep import tiny_profile, write_profile
 
+from paper_repro import cli
 from paper_repro.cli import build_parser
 from paper_repro.cli import main as cli_main
 from paper_repro.config import make_config
 from paper_repro.perturb import format_level, format_levels
 from paper_repro.profiles import load_profile, parse_profile
 
-COMMANDS = {"play", "train", "evaluate", "risk", "dose", "sweep", "figures", "report", "bench"}
+# In the order `paper-repro --help` lists them (as it did before build_parser was split up).
+COMMANDS = ("train", "bench", "evaluate", "risk", "play", "dose", "figures", "sweep", "report")
 
 
 def _actions(parser: argparse.ArgumentParser, path: tuple[str, ...] = ("paper-repro",)):
@@ -45,7 +48,56 @@ def test_the_top_level_help_names_every_command(capsys):
     assert all(c in text for c in COMMANDS), text
     assert "as they land" not in text
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    assert set(sub.choices) == COMMANDS
+    assert tuple(sub.choices) == COMMANDS
+
+
+def _declaration(action: argparse.Action) -> tuple:
+    """Everything of an option that its help shows or its parsing depends on."""
+    return (
+        type(action),
+        tuple(action.option_strings),
+        action.dest,
+        action.nargs,
+        action.const,
+        action.default,
+        action.type,
+        action.choices,
+        action.required,
+        action.help,
+        action.metavar,
+    )
+
+
+# (helper, its keyword arguments, the commands that take their options from it)
+SHARED_OPTIONS = [
+    (cli._add_tensorboard_option, {}, ("train", "sweep")),
+    (cli._add_deterministic_option, {}, ("evaluate", "risk", "play")),
+    (cli._add_progress_bar_option, {}, ("train", "evaluate", "risk")),
+    (cli._add_eval_options, {"episodes_default": None}, ("evaluate",)),
+    (cli._add_eval_options, {"episodes_default": 10}, ("risk",)),
+    (cli._add_debug_option, {"after_command": True}, COMMANDS),
+]
+
+
+@pytest.mark.parametrize(
+    "helper, kwargs, commands",
+    SHARED_OPTIONS,
+    ids=[f"{h.__name__}{sorted(kw.items())}" for h, kw, _ in SHARED_OPTIONS],
+)
+def test_a_shared_option_is_declared_alike_on_every_command_that_takes_it(
+    helper: Callable[..., None], kwargs: dict[str, object], commands: tuple[str, ...]
+) -> None:
+    # A command that redeclares a shared option by hand, or drops it, drifts from the others.
+    alone = argparse.ArgumentParser(add_help=False)
+    helper(alone, **kwargs)
+    expected = [_declaration(a) for a in alone._actions]
+    parsers = next(
+        a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)
+    ).choices
+    for command in commands:
+        declared = {a.dest: a for a in parsers[command]._actions}
+        got = [_declaration(declared[a.dest]) for a in alone._actions if a.dest in declared]
+        assert got == expected, command
 
 
 def test_a_mistyped_config_key_suggests_the_key(capsys, tmp_path):

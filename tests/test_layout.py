@@ -93,7 +93,6 @@ def test_the_longest_first_list_names_tests_that_exist():
 MAX_FUNCTION_LINES = 80
 LONG_FUNCTIONS = {
     "sweep.py:_run_sweep": 312,
-    "cli.py:build_parser": 279,
     "theory/lower_bound.py:check_theorem4": 173,
     "theory/observation.py:check_theorem2": 163,
     "train.py:_train_group": 133,
