@@ -27,7 +27,8 @@ from paper_repro.io import read_table
 
 def run(label: str, out: Path, algos: list[str], seeds: list[int], steps: int, env_id: str) -> Path:
     import paper_repro
-    from paper_repro.train import read_progress, train
+    from paper_repro.runfolder import read_progress
+    from paper_repro.train import train
 
     rows = []
     for algo in algos:

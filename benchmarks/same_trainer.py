@@ -28,7 +28,8 @@ NOT_CONFIG = {"algo", "env_id", "seed", "total_steps"}  # given to train() by na
 
 def check_run(run_dir: Path, epochs: int) -> tuple[bool, str]:
     """Retrain ``epochs`` epochs of ``run_dir`` from its config; (identical?, what differs)."""
-    from paper_repro.train import TIMING_COLUMNS, read_progress, train
+    from paper_repro.runfolder import TIMING_COLUMNS, read_progress
+    from paper_repro.train import train
 
     cfg = read_json(run_dir / "config.json")
     shipped = read_progress(run_dir / "progress.csv")[:epochs]

@@ -100,7 +100,8 @@ def gymnasium_single_env(env_id: str, steps: int) -> float:
 def project_training(env_id: str, algo: str, steps: int, all_cores: bool) -> float:
     import tempfile
 
-    from paper_repro.train import read_progress, train
+    from paper_repro.runfolder import read_progress
+    from paper_repro.train import train
 
     overrides = (
         {"env_backend": "auto", "physics_threads": os.cpu_count() or 1, "pipeline_value_fit": True}
@@ -142,7 +143,8 @@ def seed_group(env_id: str, algo: str, steps: int, seeds: int, batched_critic: b
     counted), the first epoch left out."""
     import tempfile
 
-    from paper_repro.train import read_progress, train_seeds
+    from paper_repro.runfolder import read_progress
+    from paper_repro.train import train_seeds
 
     with tempfile.TemporaryDirectory() as tmp:
         outs = [Path(tmp) / f"seed{s}" for s in range(seeds)]
@@ -163,7 +165,8 @@ def seed_group(env_id: str, algo: str, steps: int, seeds: int, batched_critic: b
 def _single_job(env_id: str, algo: str, steps: int, seed: int, barrier, queue) -> None:
     import tempfile
 
-    from paper_repro.train import read_progress, train
+    from paper_repro.runfolder import read_progress
+    from paper_repro.train import train
 
     barrier.wait()
     with tempfile.TemporaryDirectory() as tmp:
@@ -316,7 +319,7 @@ def run(
     """Run every measurement for every env, print a table and write JSON; returns the results."""
     import platform
 
-    from paper_repro.train import git_commit, package_versions
+    from paper_repro.runfolder import git_commit, package_versions
 
     results: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},

@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from paper_repro import runfolder
 from paper_repro.algos import ALGORITHMS
 from paper_repro.config import BaseConfig
 from paper_repro.disturbances import check_levels, default_levels
@@ -72,7 +73,7 @@ from paper_repro.perturb import (
 )
 from paper_repro.risk import check_alpha, lower_tail_mean, return_summary
 
-POLICIES = ("final", "best")
+POLICIES = runfolder.POLICIES
 COLUMNS = [
     "run_dir",
     "algo",
@@ -141,15 +142,13 @@ def run_identity(run_dir: str | Path, policy: str = "final") -> dict[str, Any]:
     environment steps the policy had trained for (from the policy file's epoch)."""
     import hashlib
 
-    from paper_repro.train import load_policy
-
     run = Path(run_dir)
-    path = run / f"policy_{policy}.safetensors"
-    _, cfg, info = load_policy(path)
+    path = run / runfolder.POLICY_FILES[policy]
+    _, cfg, info = runfolder.load_policy(path)
     # The policy that collected epoch e has been updated e times (the final one: every epoch).
     steps = int(info.get("epoch", cfg.epochs)) * cfg.steps_per_epoch
     return {
-        "config_sha256": hashlib.sha256((run / "config.json").read_bytes()).hexdigest()[:16],
+        "config_sha256": hashlib.sha256((run / runfolder.CONFIG).read_bytes()).hexdigest()[:16],
         "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
         "policy_steps": int(steps),
     }
@@ -177,15 +176,15 @@ def load_agent(
 
 def _load_algorithm(run_dir: str | Path, policy: str) -> tuple[Any, BaseConfig]:
     """The run's algorithm object (its config's) with that policy file's actor and critic."""
-    from paper_repro.train import build_algorithm, load_actor_critic, load_policy
+    from paper_repro.train import build_algorithm
 
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {', '.join(POLICIES)}; got {policy!r}")
     run = Path(run_dir)
     if not run.is_dir():
         raise ValueError(f"{run_dir}: not a run folder (no such directory)")
-    if not (run / "config.json").is_file():
-        if (run / "manifest.json").is_file() and (run / "runs").is_dir():
+    if not (run / runfolder.CONFIG).is_file():
+        if (run / runfolder.MANIFEST).is_file() and (run / runfolder.RUNS).is_dir():
             example = next(iter(sorted(run.glob("runs/*/*/seed*"))), None)
             raise ValueError(
                 f"{run_dir} is a results folder (made by `paper-repro sweep`), not a run folder: "
@@ -195,11 +194,11 @@ def _load_algorithm(run_dir: str | Path, policy: str) -> tuple[Any, BaseConfig]:
         raise ValueError(
             f"{run_dir}: not a run folder (no config.json; make one with `paper-repro train`)"
         )
-    path = run / f"policy_{policy}.safetensors"
+    path = run / runfolder.POLICY_FILES[policy]
     if not path.is_file():
-        hint = " (the run is unfinished: no done.json)" if not (run / "done.json").exists() else ""
-        raise ValueError(f"{run_dir}: no policy_{policy}.safetensors{hint}")
-    tensors, cfg, _ = load_policy(path)
+        hint = " (the run is unfinished: no done.json)" if not runfolder.is_finished(run) else ""
+        raise ValueError(f"{run_dir}: no {path.name}{hint}")
+    tensors, cfg, _ = runfolder.load_policy(path)
     env = make_env(cfg.env_id, max_episode_steps=cfg.max_ep_len)
     try:
         from paper_repro.envs import env_spec
@@ -209,7 +208,7 @@ def _load_algorithm(run_dir: str | Path, policy: str) -> tuple[Any, BaseConfig]:
         env.close()
     with torch.random.fork_rng(devices=[]):  # build_algorithm seeds torch's global generator
         algo = build_algorithm(cfg, spec)
-    load_actor_critic(tensors, algo)
+    runfolder.load_actor_critic(tensors, algo)
     return algo, cfg
 
 
@@ -803,7 +802,6 @@ def penalty_activity(
     from paper_repro.algos.ppo import PPO
     from paper_repro.fastenv import make_env_batch
     from paper_repro.rollout import collect_rollout, estimated_returns, evaluate_values
-    from paper_repro.train import read_progress
 
     if int(epochs) < 1:
         raise ValueError(f"epochs must be a positive integer; got {epochs!r}")
@@ -814,7 +812,7 @@ def penalty_activity(
             f"penalty_activity takes runs of {', '.join(PENALTY_ALGOS)}"
         )
     if multipliers is None:
-        last = read_progress(Path(run_dir) / "progress.csv")[-1]
+        last = runfolder.read_progress(Path(run_dir) / runfolder.PROGRESS)[-1]
         nu, lam = float(last["eta"]), float(last["lam"])
     else:
         nu, lam = (float(x) for x in multipliers)

@@ -69,14 +69,9 @@ PROFILE_ONLY_NOTEBOOKS = {
 
 def study_results_complete(profile: str, results_root: Path = REPO / "results") -> bool:
     """Whether ``results/<profile>`` holds a manifest whose every job is evaluated."""
-    import json
+    from paper_repro.runfolder import study_complete
 
-    path = results_root / profile / "manifest.json"
-    try:
-        jobs = json.loads(path.read_text()).get("jobs", [])
-    except (OSError, ValueError):
-        return False
-    return bool(jobs) and all(j.get("state") == "evaluated" for j in jobs)
+    return study_complete(results_root / profile)
 
 
 def notebook_paths(only: list[str] | None = None) -> list[Path]:

@@ -85,9 +85,9 @@ from paper_repro.disturbances import UNDISTURBED
 from paper_repro.disturbances import get as get_disturbance
 from paper_repro.disturbances import names as disturbance_names
 from paper_repro.plan import Plan, parse_plan
+from paper_repro.runfolder import POLICIES, RUNS
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
-POLICIES = ("final", "best")
 DEFAULT_LEVELS = "default"  # the routine grid (paper_repro.disturbances.default_levels)
 AUTHORS_LEVELS = "authors"  # the authors' preset (paper_repro.disturbances.authors_protocol)
 
@@ -204,7 +204,7 @@ class Job:
     def run_dir(self, results: str | Path) -> Path:
         """``<results>/runs/<label>/<env>/seed<k>`` (or the same in the referenced folder)."""
         root = Path(results) if self.reference is None else Path(results) / self.reference
-        return root / "runs" / self.label / _safe_name(self.env_id) / f"seed{self.seed}"
+        return root / RUNS / self.label / _safe_name(self.env_id) / f"seed{self.seed}"
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ retrained, an unfinished one is resumed from its checkpoint, an evaluated run is
         manifest.json                     every job and its state, rewritten atomically (only
                                           when it changes; no timestamps or absolute paths)
         sweep-log.jsonl                   what each sweep did and when (untracked, appended)
-        runs/<algo>/<env>/seed<k>/        run folders (see paper_repro.train), each with
+        runs/<algo>/<env>/seed<k>/        run folders (see paper_repro.runfolder), each with
             eval/<disturbance>.<policy>.csv   that run's rows of the profile's grid (its job's)
             eval/risk.<policy>.csv            its risk statistics
             eval/cache/                       evaluate_runs' resumable tables (every row so far)
@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from paper_repro import runfolder
 from paper_repro.io import (
     CorruptFile,
     exclusive_lock,
@@ -106,13 +107,13 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
 def _train_stage(task: dict[str, Any]) -> dict[str, Any]:
     """Train (or resume) the task's runs: one run, or a seed group (``task["members"]``: one
     ``{key, seed, run_dir}`` per seed) in this process. Returns per-member outcomes."""
-    from paper_repro.train import CHECKPOINT, NEXT_CHECKPOINT, train_seeds
+    from paper_repro.train import train_seeds
 
     members = task["members"]
     dirs = [Path(m["run_dir"]) for m in members]
     resumed = [
-        ((d / CHECKPOINT).exists() or (d / NEXT_CHECKPOINT).exists())
-        and not (d / "done.json").exists()
+        ((d / runfolder.CHECKPOINT).exists() or (d / runfolder.NEXT_CHECKPOINT).exists())
+        and not runfolder.is_finished(d)
         for d in dirs
     ]
     results = train_seeds(
@@ -131,7 +132,7 @@ def _train_stage(task: dict[str, Any]) -> dict[str, Any]:
     out = {}
     for m, d, res, was_resumed in zip(members, dirs, results, resumed, strict=True):
         out[m["key"]] = {
-            "state": "trained" if (d / "done.json").exists() else "pending",
+            "state": "trained" if runfolder.is_finished(d) else "pending",
             "epochs": len(res.progress),
             "resumed": was_resumed,
             "already_complete": res.already_complete,
@@ -213,17 +214,10 @@ def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
     from paper_repro.evaluate import evaluate_runs, policy_risk_stats
 
     run_dir = Path(task["run_dir"])
-    ev_dir = run_dir / "eval"
+    ev_dir = run_dir / runfolder.EVAL_DIR
     rebuilt: list[str] = []  # corrupt caches that were started again
     remove_stale_tmp(ev_dir)  # killed writes of an earlier eval stage of this run
-    try:
-        made = (
-            read_json(ev_dir / "done.json").get("files", {})
-            if (ev_dir / "done.json").exists()
-            else {}
-        )
-    except ValueError:
-        made = {}
+    made = runfolder.eval_record(run_dir).get("files", {})
     hashes, reused = {}, 0
     for f in task["files"]:
         spec = f["spec"]
@@ -272,7 +266,7 @@ def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
                 root=task["results"],
             )
         write_table_atomic(ev_dir / f["file"], rows)
-    write_json_atomic(ev_dir / "done.json", {"fingerprint": task["fingerprint"], "files": hashes})
+    runfolder.write_eval_record(run_dir, task["fingerprint"], hashes)
     return {"state": "evaluated", "files": len(task["files"]), "reused": reused, "rebuilt": rebuilt}
 
 
@@ -429,11 +423,10 @@ def _training_clock(run_dir: Path) -> float | None:
     ``progress.csv``, whose clock a resume carries over from the checkpoint. The runs of a seed
     group share one clock, so each gets its share (``meta.json``'s ``seeds_in_process``).
     None without a readable progress file."""
-    from paper_repro.train import read_progress, seeds_sharing_clock
 
     try:
-        rows = read_progress(run_dir / "progress.csv")
-        sharing = seeds_sharing_clock(run_dir)
+        rows = runfolder.read_progress(run_dir / runfolder.PROGRESS)
+        sharing = runfolder.seeds_sharing_clock(run_dir)
     except (OSError, ValueError):
         return None
     last = rows[-1].get("time") if rows else None
@@ -443,16 +436,10 @@ def _training_clock(run_dir: Path) -> float | None:
 
 
 def _state_on_disk(run_dir: Path, fingerprint: str, needs_eval: bool) -> str:
-    if not (run_dir / "done.json").exists():
+    if not runfolder.is_finished(run_dir):
         return "pending"
-    if not needs_eval:
+    if not needs_eval or runfolder.eval_record(run_dir).get("fingerprint") == fingerprint:
         return "evaluated"
-    marker = run_dir / "eval" / "done.json"
-    try:
-        if marker.exists() and read_json(marker).get("fingerprint") == fingerprint:
-            return "evaluated"
-    except (OSError, ValueError):
-        pass
     return "trained"
 
 
@@ -469,7 +456,7 @@ def _check_reference(entry: dict[str, Any], job: Job, run_dir: Path, prof: Profi
     """A referenced run is only read: it must be finished, evaluated with this profile's
     settings and trained for its total_steps; otherwise its entry is failed, saying why."""
     where = f"referenced run {entry['run_dir']}"
-    if not (run_dir / "config.json").exists():
+    if not (run_dir / runfolder.CONFIG).exists():
         problem = f"{where} does not exist; sweep its profile first"
     elif entry["state"] == "pending":
         problem = f"{where} is not finished; sweep its profile first"
@@ -480,7 +467,7 @@ def _check_reference(entry: dict[str, Any], job: Job, run_dir: Path, prof: Profi
             "profile's, or evaluate it there"
         )
     else:
-        cfg = read_json(run_dir / "config.json")
+        cfg = read_json(run_dir / runfolder.CONFIG)
         entry["algo"] = cfg.get("algo", entry["algo"])
         problem = None
         if int(cfg.get("total_steps", -1)) != prof.total_steps:
@@ -498,9 +485,8 @@ def _incomplete_reason(entry: dict[str, Any], job: Job, results: Path) -> str:
         return "trained but not evaluated" + (f" ({entry['error']})" if entry.get("error") else "")
     run = job.run_dir(results)
     try:
-        from paper_repro.train import read_progress
-
-        epochs = len(read_progress(run / "progress.csv")) if (run / "progress.csv").exists() else 0
+        progress = run / runfolder.PROGRESS
+        epochs = len(runfolder.read_progress(progress)) if progress.exists() else 0
     except ValueError:
         epochs = 0
     return (
@@ -517,11 +503,10 @@ def unfinished_jobs(
     """``{job id: state and error}`` of the jobs of ``results``' manifest that are not
     evaluated (restricted to ``envs`` and algorithm labels ``algos`` if given); a results
     folder without a readable manifest gives one entry saying so."""
-    path = Path(results) / "manifest.json"
-    try:
-        jobs = read_json(path, fix="run the sweep again to rebuild it").get("jobs", [])
-    except FileNotFoundError:
+    path = Path(results) / runfolder.MANIFEST
+    if not path.is_file():
         return {str(path): "no manifest: run the sweep of this profile"}
+    jobs = runfolder.read_manifest(results).get("jobs", [])
     out = {}
     for j in jobs:
         label = j.get("variant") or j.get("algo")
@@ -548,11 +533,10 @@ def _error_text(err: BaseException) -> str:
 
 def _damaged_run(run_dir: Path) -> str | None:
     """One line naming the damaged or missing file of a finished run, or None if sound
-    (:func:`paper_repro.train.check_finished_run`)."""
-    from paper_repro.train import check_finished_run
+    (:func:`paper_repro.runfolder.check_finished_run`)."""
 
     try:
-        check_finished_run(run_dir)
+        runfolder.check_finished_run(run_dir)
     except (CorruptFile, FileNotFoundError, ValueError) as err:
         return str(err)
     return None
@@ -782,7 +766,7 @@ def make_portable(results: str | Path) -> list[Path]:
     # Clock times: when a training or its evaluation finished (runs/**/done.json matches both
     # done.json files), when a training started. The durations stay, in progress.csv and the
     # manifest; the times are in the sweep log.
-    for name, key in (("done.json", "finished"), ("meta.json", "started")):
+    for name, key in ((runfolder.DONE, "finished"), (runfolder.META, "started")):
         for marker in sorted(results.glob(f"runs/**/{name}")):
             d = read_json(marker)
             if key in d:
@@ -844,7 +828,7 @@ def sweep_plan(
     fingerprint = prof.eval_fingerprint()
     needs_eval = bool(prof.evaluations) or prof.risk is not None
     try:
-        recorded = {e["id"]: e for e in read_json(results / "manifest.json").get("jobs", [])}
+        recorded = {e["id"]: e for e in runfolder.read_manifest(results).get("jobs", [])}
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         recorded = {}
     plan = []
@@ -958,7 +942,7 @@ def _run_sweep(
     reference_jobs = prof.reference_jobs()
     fingerprint = prof.eval_fingerprint()
     needs_eval = bool(prof.evaluations) or prof.risk is not None
-    manifest_path = results / "manifest.json"
+    manifest_path = results / runfolder.MANIFEST
 
     # Timings of stages run by earlier sweeps stay in the manifest while their output does; a
     # manifest that was lost or rebuilt elsewhere gets them back from the sweep log.

@@ -15,7 +15,8 @@ from paper_repro.cvar_lagrangian import CVaRLagrangian, step_weights_from
 from paper_repro.nets import GaussianActor
 from paper_repro.risk import lower_tail_var
 from paper_repro.rollout import Trajectory
-from paper_repro.train import load_policy, train
+from paper_repro.runfolder import load_policy
+from paper_repro.train import train
 
 
 @pytest.mark.parametrize("seed", range(5))

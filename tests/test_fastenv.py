@@ -13,7 +13,8 @@ from paper_repro.fastenv import (
     make_env_batch,
     make_fast_batch,
 )
-from paper_repro.train import comparable_progress, read_progress, train
+from paper_repro.runfolder import comparable_progress, read_progress
+from paper_repro.train import train
 
 # Observation tolerance over the horizon: HalfCheetah is chaotic (contacts), so differences at the
 # solver-tolerance level (no warm start carried by mujoco.rollout) grow; the others stay ~1e-12.

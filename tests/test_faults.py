@@ -24,7 +24,7 @@ import pandas as pd
 import pytest
 
 from paper_repro.io import FAULT_ARM_ENV, FAULT_ARM_TOKEN, FAULT_ENV
-from paper_repro.train import TIMING_COLUMNS
+from paper_repro.runfolder import TIMING_COLUMNS
 
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
@@ -260,7 +260,8 @@ def test_a_second_writer_of_one_table_fails_at_once_saying_who_holds_it(finished
 
 def test_a_second_training_of_one_folder_fails_at_once(tmp_path):
     from paper_repro.io import exclusive_lock
-    from paper_repro.train import TRAIN_LOCK, train
+    from paper_repro.runfolder import TRAIN_LOCK
+    from paper_repro.train import train
 
     out = tmp_path / "run"
     with exclusive_lock(out / TRAIN_LOCK, "another training"):
@@ -312,7 +313,8 @@ def test_run_dir_is_relative_to_the_table_so_a_rerun_from_elsewhere_resumes(
 def test_a_cut_progress_file_is_rebuilt_or_refused_on_resume_and_named_in_the_tables(tmp_path):
     from paper_repro.analysis.results import load_best
     from paper_repro.io import CorruptFile
-    from paper_repro.train import read_progress, train
+    from paper_repro.runfolder import read_progress
+    from paper_repro.train import train
 
     kw = dict(env_id="Hopper-v5", seed=2, total_steps=2000, overrides={**TINY, "checkpoint_every": 2},
               progress_bar=False)  # fmt: skip

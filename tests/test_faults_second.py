@@ -236,7 +236,8 @@ def test_an_evaluation_row_is_never_kept_for_a_folder_that_holds_another_run(tmp
 
 
 def test_a_finished_run_folder_keeps_no_lock_file(tmp_path):
-    from paper_repro.train import TRAIN_LOCK, train
+    from paper_repro.runfolder import TRAIN_LOCK
+    from paper_repro.train import train
 
     small = {"steps_per_epoch": 400, "num_envs": 2, "max_ep_len": 50, "hidden": "8"}
     out = tmp_path / "run"

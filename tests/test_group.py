@@ -12,7 +12,8 @@ import pytest
 from safetensors.torch import load_file
 
 import toy_envs  # noqa: F401  (registers the toy tasks)
-from paper_repro.train import comparable_progress, read_progress, train, train_seeds
+from paper_repro.runfolder import comparable_progress, read_progress
+from paper_repro.train import train, train_seeds
 
 ALGOS = ["vpg", "trpo", "ppo", "pg-cmdp", "cppo", "cppo-code", "pg-cmdp-code"]
 SMALL = {"steps_per_epoch": 800, "num_envs": 2, "max_ep_len": 200, "hidden": "16"}
@@ -138,7 +139,7 @@ def test_a_group_killed_while_checkpointing_resumes_to_the_uninterrupted_result(
     checkpoint) the group resumes from the epoch before; in phase two (seed 0's renamed, the
     others' still pending) it resumes from the new one. Either way every run ends as an
     uninterrupted group's, the batched critic included (the group stays whole)."""
-    from paper_repro.train import CHECKPOINT, NEXT_CHECKPOINT
+    from paper_repro.runfolder import CHECKPOINT, NEXT_CHECKPOINT
 
     ov = {**SMALL, "checkpoint_every": 1}
     seeds = [0, 1, 2]
@@ -243,7 +244,7 @@ def test_runs_of_two_cpu_kinds_are_not_compared():
     import pandas as pd
 
     from paper_repro.analysis.results import UNKNOWN_CPU, check_one_trainer, cpu_of
-    from paper_repro.train import cpu_info
+    from paper_repro.runfolder import cpu_info
 
     here = cpu_of({"cpu": cpu_info()})
     assert here != UNKNOWN_CPU and cpu_info()["model"] in here

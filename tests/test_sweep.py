@@ -22,8 +22,8 @@ from paper_repro.profiles import (
     load_profile,
     parse_profile,
 )
+from paper_repro.runfolder import comparable_progress, read_progress
 from paper_repro.sweep import stages_run, sweep, sweep_log
-from paper_repro.train import comparable_progress, read_progress
 
 KILL_FLAG_VAR = "PAPER_REPRO_TEST_KILL_FLAG"
 

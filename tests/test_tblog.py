@@ -9,7 +9,8 @@ import pytest
 from safetensors.torch import load_file
 
 from paper_repro.cli import main as cli_main
-from paper_repro.train import comparable_progress, read_progress, train
+from paper_repro.runfolder import comparable_progress, read_progress
+from paper_repro.train import train
 
 pytest.importorskip("tensorboard")
 from tensorboard.backend.event_processing.event_accumulator import (  # noqa: E402

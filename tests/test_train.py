@@ -9,15 +9,14 @@ from safetensors.torch import load_file
 import toy_envs  # noqa: F401  (registers the toy tasks)
 from paper_repro.cli import main as cli_main
 from paper_repro.config import make_config
-from paper_repro.train import (
+from paper_repro.runfolder import (
     PROGRESS_COLUMNS,
-    TrainingDiverged,
     comparable_progress,
     load_policy,
     read_progress,
-    train,
     write_progress,
 )
+from paper_repro.train import TrainingDiverged, train
 
 ALGOS = ["vpg", "trpo", "ppo", "pg-cmdp", "cppo", "cppo-code", "pg-cmdp-code"]
 POINT = "toy_envs:PointTarget-v0"

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from paper_repro import runfolder
 from paper_repro.analysis.results import final_return, list_runs, read_run_progress
 from paper_repro.io import read_json, read_table, write_table_atomic
 
@@ -88,7 +89,7 @@ DOSE_FILE_COLUMNS = [*DOSE_COLUMNS, "epochs", "policy_sha256"]
 def _policy_hash(run_dir: Path) -> str:
     import hashlib
 
-    return hashlib.sha256((run_dir / "policy_final.safetensors").read_bytes()).hexdigest()[:16]
+    return hashlib.sha256((run_dir / runfolder.POLICY_FINAL).read_bytes()).hexdigest()[:16]
 
 
 def write_dose_table(
@@ -146,7 +147,7 @@ def load_dose(results: str | os.PathLike) -> pd.DataFrame:
     stale = [
         r.run_dir
         for r in table.itertuples()
-        if (results / r.run_dir / "policy_final.safetensors").is_file()
+        if (results / r.run_dir / runfolder.POLICY_FINAL).is_file()
         and _policy_hash(results / r.run_dir) != r.policy_sha256
     ]
     if stale:
@@ -210,8 +211,8 @@ def pilot_table(
     runs = list_runs(results)
     rows = []
     for r in runs[runs["done"]].itertuples():
-        cfg = read_json(results / r.run_dir / "config.json")
-        prog = read_run_progress(results / r.run_dir / "progress.csv", r.epochs)
+        cfg = read_json(results / r.run_dir / runfolder.CONFIG)
+        prog = read_run_progress(results / r.run_dir / runfolder.PROGRESS, r.epochs)
         frac = pd.to_numeric(prog.get("penalised_frac"), errors="coerce")
         last = max(1, math.ceil(final_fraction * len(prog)))
         rows.append(
@@ -293,7 +294,7 @@ def training_dose(results: str | os.PathLike, final_fraction: float = 0.1) -> pd
     for r in runs[runs["done"]].itertuples():
         dose = 0.0
         if r.base_algo in PENALTY_ALGOS:
-            prog = read_run_progress(results / r.run_dir / "progress.csv", r.epochs)
+            prog = read_run_progress(results / r.run_dir / runfolder.PROGRESS, r.epochs)
             last = max(1, math.ceil(final_fraction * len(prog)))
             dose = math.nan  # trained before penalised_frac was logged
             if "penalised_frac" in prog:

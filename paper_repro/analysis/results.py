@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from paper_repro import runfolder
 from paper_repro.io import CorruptFile, portable_path, read_json, read_table
 
 # The paper's order, each named variant of ours right after its algorithm.
@@ -137,7 +138,7 @@ def results_path(
     Raises FileNotFoundError, saying how to make it, if the folder holds no runs.
     """
     path = Path(results_dir) if results_dir is not None else Path(base) / "results" / profile
-    if not (path / "runs").is_dir():
+    if not (path / runfolder.RUNS).is_dir():
         raise FileNotFoundError(
             f"no results in {path} (no runs/ folder); make them with "
             f"`paper-repro sweep --profile {profile}` or pass results_dir"
@@ -145,45 +146,17 @@ def results_path(
     return path
 
 
-def load_manifest(results: str | os.PathLike) -> dict[str, Any]:
-    """The sweep's ``manifest.json`` (an empty dict if there is none)."""
-    p = Path(results) / "manifest.json"
-    if not p.is_file():
-        return {}
-    return read_json(p, fix="run the sweep of its profile again to rebuild it")
-
-
-_RUN_FILE_FIX = "restore it (e.g. from git), or delete the run folder and retrain it"
-
-
 def read_run_progress(path: Path, epochs: int | None) -> pd.DataFrame:
-    """A run's ``progress.csv`` as a frame, checked: epochs 0, 1, ... in order, no row cut
-    short, and for a finished run (``epochs`` from its config) exactly that many rows, so a
-    damaged file stops the analysis naming it instead of changing a table's numbers."""
-    try:
-        df = read_table(path)
-    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as err:
-        kind = "empty" if isinstance(err, pd.errors.EmptyDataError) else "not a readable CSV"
-        raise CorruptFile(path, kind, _RUN_FILE_FIX) from None
-    problem = None
-    if list(df.columns[:2]) != ["epoch", "total_steps"]:
-        problem = "not a progress file"
-    elif not np.array_equal(pd.to_numeric(df["epoch"], errors="coerce"), np.arange(len(df))):
-        problem = "its epochs are not 0, 1, 2, ... in order"
-    elif (
-        len(df) and df.iloc[-1][[c for c in ("total_steps", "time", "sps") if c in df]].isna().any()
-    ):
-        problem = "its last row is cut short"  # train always writes these three
-    elif epochs is not None and len(df) != epochs:
-        problem = f"{len(df)} epoch rows, but the finished run trained {epochs}"
-    if problem:
-        raise CorruptFile(path, problem, _RUN_FILE_FIX)
-    return df
+    """A run's ``progress.csv`` as a frame, checked by :func:`paper_repro.runfolder.read_progress`
+    (for a finished run, ``epochs`` from its done record: exactly that many rows), so a damaged
+    file stops the analysis naming it instead of changing a table's numbers."""
+    runfolder.read_progress(path, epochs)
+    return read_table(path)
 
 
 def profile_name(results: str | os.PathLike, default: str) -> str:
     """The profile that made a results folder (its manifest's), else ``default``."""
-    return str(load_manifest(results).get("profile") or default)
+    return str(runfolder.read_manifest(results).get("profile") or default)
 
 
 RUN_COLUMNS = [
@@ -259,11 +232,11 @@ def check_one_trainer(runs: pd.DataFrame) -> None:
 
 def _run_dirs(results: Path) -> list[Path]:
     """The run folders of ``results/runs``, then those its manifest references elsewhere."""
-    own = sorted(p.parent for p in (results / "runs").glob("*/*/seed*/config.json"))
+    own = sorted(p.parent for p in (results / runfolder.RUNS).glob("*/*/seed*/config.json"))
     referenced = [
         results / e["run_dir"]
-        for e in load_manifest(results).get("jobs", [])
-        if e.get("reference") and (results / e["run_dir"] / "config.json").is_file()
+        for e in runfolder.read_manifest(results).get("jobs", [])
+        if e.get("reference") and (results / e["run_dir"] / runfolder.CONFIG).is_file()
     ]
     return own + referenced
 
@@ -286,11 +259,10 @@ def list_runs(
     results = Path(results)
     rows = []
     for rd in _run_dirs(results):
-        cfg = read_json(rd / "config.json", fix=_RUN_FILE_FIX)
-        meta_path = rd / "meta.json"
-        meta = read_json(meta_path, fix=_RUN_FILE_FIX) if meta_path.is_file() else {}
-        done_path = rd / "done.json"
-        done = read_json(done_path, fix=_RUN_FILE_FIX) if done_path.is_file() else None
+        cfg = read_json(rd / runfolder.CONFIG, fix=runfolder.RUN_FILE_FIX)
+        meta_path = rd / runfolder.META
+        meta = read_json(meta_path, fix=runfolder.RUN_FILE_FIX) if meta_path.is_file() else {}
+        done = runfolder.read_done(rd)
         spe = int(cfg.get("steps_per_epoch", 0)) or 1
         total = int(cfg.get("total_steps", 0))
         # done.json's epochs (what was trained) where it says; a run trains whole epochs
@@ -334,10 +306,10 @@ def compute_table(results: str | os.PathLike) -> pd.DataFrame:
         return pd.DataFrame(columns=COMPUTE_COLUMNS)
     eval_s = {
         e.get("run_dir"): e.get("eval_seconds")
-        for e in load_manifest(results).get("jobs", [])
+        for e in runfolder.read_manifest(results).get("jobs", [])
         if e.get("eval_seconds") is not None
     }
-    from paper_repro.train import seeds_sharing_clock
+    from paper_repro.runfolder import seeds_sharing_clock
 
     progress = load_progress(results, finished_only=True)
     wall = (
@@ -404,7 +376,7 @@ def load_progress(
         runs = runs[runs["done"]]
     frames = []
     for r in runs.itertuples():
-        p = results / r.run_dir / "progress.csv"
+        p = results / r.run_dir / runfolder.PROGRESS
         if not p.is_file():
             continue
         prog = read_run_progress(p, r.epochs if r.done else None)
@@ -463,9 +435,9 @@ def load_best(
     runs = runs[runs["done"]]
     rows = []
     for r in runs.itertuples():
-        p = results / r.run_dir / "progress.csv"
+        p = results / r.run_dir / runfolder.PROGRESS
         if not p.is_file():
-            raise CorruptFile(p, "missing from a finished run", _RUN_FILE_FIX)
+            raise CorruptFile(p, "missing from a finished run", runfolder.RUN_FILE_FIX)
         prog = read_run_progress(p, r.epochs)
         ret = pd.to_numeric(prog["ret_mean"], errors="coerce")
         best_epoch = (
@@ -538,7 +510,9 @@ def read_merged_table(results: str | os.PathLike, name: str, kind: str = "eval")
     except CorruptFile as err:
         raise CorruptFile(path, err.problem, fix) from None
     evaluated = [
-        j["run_dir"] for j in load_manifest(results).get("jobs", []) if j["state"] == "evaluated"
+        j["run_dir"]
+        for j in runfolder.read_manifest(results).get("jobs", [])
+        if j["state"] == "evaluated"
     ]
     groups = df.groupby("run_dir", sort=False).groups if len(df) else {}
     last = df["run_dir"].iloc[-1] if len(df) else None
