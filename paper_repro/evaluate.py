@@ -38,6 +38,8 @@ scripts) unless ``deterministic=True`` (the mean action).
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import math
 import os
 from collections.abc import Callable, Iterator, Sequence
@@ -140,8 +142,6 @@ def run_identity(run_dir: str | Path, policy: str = "final") -> dict[str, Any]:
     """What an evaluation of ``run_dir``'s ``policy`` is computed from (:data:`IDENTITY_COLUMNS`):
     the first 16 hex digits of the sha256 of its ``config.json`` and of its policy file, and the
     environment steps the policy had trained for (from the policy file's epoch)."""
-    import hashlib
-
     run = Path(run_dir)
     path = run / runfolder.POLICY_FILES[policy]
     _, cfg, info = runfolder.load_policy(path)
@@ -853,3 +853,130 @@ def penalty_activity(
         "advantage_std": float(np.concatenate(advs).std()),
         "return_so_far_median": float(np.median(sofar)) if n_pen else math.nan,
     }
+
+
+# -- what a sweep asks for: one per-run table ---------------------------------------------------
+@dataclass(frozen=True)
+class EvalSpec:
+    """One table of a run's sweep evaluation (in its ``eval/`` folder): what it holds and the
+    settings it is made with, and whether the table on disk already is it.
+
+    ``kind`` is ``"eval"`` (one disturbance over a grid of levels, :data:`COLUMNS`, one row per
+    level) or ``"risk"`` (the risk statistics, :data:`RISK_COLUMNS`, one row). ``settings``
+    holds ``policy, episodes, deterministic, alpha, seed`` and, for ``"eval"``, ``disturbance``
+    and ``levels`` (None: the disturbance's default grid for the run's env).
+    """
+
+    kind: str
+    settings: dict[str, Any]
+
+    @property
+    def file(self) -> str:
+        """Its file name in the run's ``eval/`` folder."""
+        s = self.settings
+        stem = s["disturbance"] if self.kind == "eval" else "risk"
+        return f"{stem}.{s['policy']}.csv"
+
+    def as_record(self) -> dict[str, Any]:
+        """The JSON form a sweep task carries (and the spec hash is of)."""
+        return {"kind": self.kind, "file": self.file, "spec": dict(self.settings)}
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> EvalSpec:
+        return cls(record["kind"], dict(record["spec"]))
+
+    def spec_hash(self) -> str:
+        """The table's identity (``eval/done.json`` records it): its kind, file name and
+        settings, and the columns its kind holds (a new column is another table)."""
+        ident = {**self.as_record(), "columns": COLUMNS if self.kind == "eval" else RISK_COLUMNS}
+        return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
+
+    def levels_for(self, env_id: str) -> list[float]:
+        levels = self.settings["levels"]
+        return (
+            list(levels)
+            if levels is not None
+            else default_levels(self.settings["disturbance"], env_id)
+        )
+
+    def expected_rows(self, env_id: str) -> int:
+        """How many rows the table holds for a run on ``env_id``."""
+        return len(self.levels_for(env_id)) if self.kind == "eval" else 1
+
+    def is_current(self, run_dir: Path, env_id: str, made: dict[str, str]) -> bool:
+        """Whether the table on disk in ``run_dir/eval`` is already this one, computed from the
+        config and policy the folder holds now, so a changed evaluation redoes only the tables
+        that changed. ``made``: the spec hashes of the run's ``eval/done.json``. Tables of older
+        versions (no hash recorded) are recognised by their rows, which name every setting."""
+        path = Path(run_dir) / runfolder.EVAL_DIR / self.file
+        try:
+            table = read_eval_table(path, self.kind) if path.is_file() else None
+        except CorruptFile:
+            return False
+        if table is None or len(table) != self.expected_rows(env_id):
+            return False
+        if not _computed_from(table, Path(run_dir), self.settings["policy"]):
+            return False
+        if self.file in made:
+            return made[self.file] == self.spec_hash()
+        return self._rows_say_so(table, env_id)
+
+    def _rows_say_so(self, table: pd.DataFrame, env_id: str) -> bool:
+        s = self.settings
+        same = (table["policy"] == s["policy"]).all() and (table["episodes"] == s["episodes"]).all()
+        if self.kind != "eval":
+            return bool(same)
+        same = (
+            same
+            and (table["disturbance"] == s["disturbance"]).all()
+            and (table["deterministic"].astype(bool) == bool(s["deterministic"])).all()
+            and (table["eval_seed"] == s["seed"]).all()
+            and np.allclose(table["alpha"].to_numpy(float), s["alpha"], rtol=0, atol=1e-12)
+        )
+        want = sorted(map(_level_key, self.levels_for(env_id)))
+        return bool(same) and sorted(map(_level_key, table["level"])) == want
+
+    def make(self, run_dir: Path, root: Path) -> tuple[list[dict], list[str]]:
+        """Compute the table's rows for ``run_dir`` (``root``: the results folder its
+        ``run_dir`` column is relative to); returns them and the damaged caches it started
+        again. An ``"eval"`` table keeps every finished row in a resumable cache
+        (``eval/cache/``, reused when the grid changes); the table holds exactly its levels."""
+        s = self.settings
+        if self.kind != "eval":
+            rows = policy_risk_stats(
+                [run_dir], episodes=s["episodes"], policy=s["policy"],
+                deterministic=s["deterministic"], alpha=s["alpha"], seed=s["seed"],
+                progress=False, root=root,
+            )  # fmt: skip
+            return rows, []
+        cache = (
+            Path(run_dir) / runfolder.EVAL_DIR / "cache" / f"{s['disturbance']}.{s['policy']}.csv"
+        )
+
+        def evaluate() -> list[dict]:
+            return evaluate_runs(
+                [run_dir], s["disturbance"], levels=s["levels"], episodes=s["episodes"],
+                deterministic=s["deterministic"], policy=s["policy"], alpha=s["alpha"],
+                seed=s["seed"], out=cache, progress=False, root=root,
+            )  # fmt: skip
+
+        try:
+            return evaluate(), []
+        except CorruptFile as err:
+            if err.path != cache:
+                raise
+            # Only a cache (every row recomputes exactly): start it again.
+            cache.unlink()
+            return evaluate(), [f"{err.problem} in {cache.name}"]
+
+
+def _computed_from(table: pd.DataFrame, run_dir: Path, policy: str) -> bool:
+    """Whether every row of a run's table was computed from the config and policy file its
+    folder holds now (:func:`run_identity`)."""
+    if any(c not in table for c in IDENTITY_COLUMNS):
+        return False
+    try:
+        ident = run_identity(run_dir, policy)
+    except (OSError, ValueError):
+        return False
+    return all((table[c].astype(str) == str(v)).all() for c, v in ident.items())

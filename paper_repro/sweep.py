@@ -36,7 +36,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import dataclasses
-import hashlib
 import json
 import multiprocessing
 import os
@@ -143,129 +142,24 @@ def _train_stage(task: dict[str, Any]) -> dict[str, Any]:
     return {"members": out}
 
 
-def _spec_hash(f: dict[str, Any]) -> str:
-    """A per-run table's identity: its kind, file name, the settings it is made with, and for
-    risk tables the columns they hold (a new column is another table)."""
-    from paper_repro.evaluate import COLUMNS, RISK_COLUMNS
-
-    ident = {**f, "columns": COLUMNS if f["kind"] == "eval" else RISK_COLUMNS}
-    return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _computed_from(table: Any, run_dir: Path, policy: str) -> bool:
-    """Whether every row of a run's table was computed from the config and policy file its
-    folder holds now (:func:`paper_repro.evaluate.run_identity`)."""
-    from paper_repro.evaluate import IDENTITY_COLUMNS, run_identity
-
-    if any(c not in table for c in IDENTITY_COLUMNS):
-        return False
-    try:
-        ident = run_identity(run_dir, policy)
-    except (OSError, ValueError):
-        return False
-    return all((table[c].astype(str) == str(v)).all() for c, v in ident.items())
-
-
-def _table_is_current(ev_dir: Path, f: dict[str, Any], env_id: str, made: dict[str, str]) -> bool:
-    """Whether a run's per-run table ``f`` on disk is already the one its spec asks for, so a
-    changed evaluation redoes only the tables that changed. ``made``: the spec hashes the run's
-    ``eval/done.json`` records. Tables of older versions (no hashes recorded) are recognised by
-    their rows, which name every setting of an evaluation table."""
-    import numpy as np
-
-    from paper_repro.evaluate import read_eval_table
-
-    path = ev_dir / f["file"]
-    try:
-        table = read_eval_table(path, f["kind"]) if path.is_file() else None
-    except CorruptFile:
-        return False
-    if table is None or len(table) != _expected_rows(f["spec"], f["kind"], env_id):
-        return False
-    if not _computed_from(table, ev_dir.parent, f["spec"]["policy"]):
-        return False
-    if f["file"] in made:
-        return made[f["file"]] == _spec_hash(f)
-    spec = f["spec"]
-    if f["kind"] != "eval":
-        return bool(
-            (table["policy"] == spec["policy"]).all()
-            and (table["episodes"] == spec["episodes"]).all()
-        )
-    from paper_repro.evaluate import _level_key
-
-    want = spec["levels"]
-    if want is None:
-        from paper_repro.disturbances import default_levels
-
-        want = default_levels(spec["disturbance"], env_id)
-    same = (
-        (table["disturbance"] == spec["disturbance"]).all()
-        and (table["policy"] == spec["policy"]).all()
-        and (table["episodes"] == spec["episodes"]).all()
-        and (table["deterministic"].astype(bool) == bool(spec["deterministic"])).all()
-        and (table["eval_seed"] == spec["seed"]).all()
-        and np.allclose(table["alpha"].to_numpy(float), spec["alpha"], rtol=0, atol=1e-12)
-    )
-    return bool(same) and sorted(map(_level_key, table["level"])) == sorted(map(_level_key, want))
-
-
 def _eval_stage(task: dict[str, Any]) -> dict[str, Any]:
-    from paper_repro.evaluate import evaluate_runs, policy_risk_stats
+    """Make the run's per-run tables (``task["files"]``: :class:`EvalSpec` records) that are
+    not current, then record the evaluation done (``eval/done.json``)."""
+    from paper_repro.evaluate import EvalSpec
 
     run_dir = Path(task["run_dir"])
-    ev_dir = run_dir / runfolder.EVAL_DIR
     rebuilt: list[str] = []  # corrupt caches that were started again
-    remove_stale_tmp(ev_dir)  # killed writes of an earlier eval stage of this run
+    remove_stale_tmp(run_dir / runfolder.EVAL_DIR)  # killed writes of an earlier eval stage
     made = runfolder.eval_record(run_dir).get("files", {})
     hashes, reused = {}, 0
-    for f in task["files"]:
-        spec = f["spec"]
-        hashes[f["file"]] = _spec_hash(f)
-        if _table_is_current(ev_dir, f, task["env_id"], made):
+    for spec in map(EvalSpec.from_record, task["files"]):
+        hashes[spec.file] = spec.spec_hash()
+        if spec.is_current(run_dir, task["env_id"], made):
             reused += 1
             continue
-        if f["kind"] == "eval":
-            # evaluate_runs keeps every finished row in its cache (resumable, and reused when
-            # the grid changes); the run's table holds exactly the rows the profile asks for.
-            cache = ev_dir / "cache" / f"{spec['disturbance']}.{spec['policy']}.csv"
-
-            def evaluate(cache: Path = cache, spec: dict = spec):
-                return evaluate_runs(
-                    [run_dir],
-                    spec["disturbance"],
-                    levels=spec["levels"],
-                    episodes=spec["episodes"],
-                    deterministic=spec["deterministic"],
-                    policy=spec["policy"],
-                    alpha=spec["alpha"],
-                    seed=spec["seed"],
-                    out=cache,
-                    progress=False,
-                    root=task["results"],
-                )
-
-            try:
-                rows = evaluate()
-            except CorruptFile as err:
-                if err.path != cache:
-                    raise
-                # Only a cache (every row recomputes exactly): start it again.
-                rebuilt.append(f"{err.problem} in {cache.name}")
-                cache.unlink()
-                rows = evaluate()
-        else:
-            rows = policy_risk_stats(
-                [run_dir],
-                episodes=spec["episodes"],
-                policy=spec["policy"],
-                deterministic=spec["deterministic"],
-                alpha=spec["alpha"],
-                seed=spec["seed"],
-                progress=False,
-                root=task["results"],
-            )
-        write_table_atomic(ev_dir / f["file"], rows)
+        rows, restarted = spec.make(run_dir, task["results"])
+        rebuilt += restarted
+        write_table_atomic(run_dir / runfolder.EVAL_DIR / spec.file, rows)
     runfolder.write_eval_record(run_dir, task["fingerprint"], hashes)
     return {"state": "evaluated", "files": len(task["files"]), "reused": reused, "rebuilt": rebuilt}
 
@@ -391,11 +285,14 @@ def default_results_dir(profile: Profile) -> Path:
 
 
 def _eval_files(profile: Profile, job: Job) -> list[dict[str, Any]]:
-    """The per-run tables the eval stage writes, each with the settings it is made with."""
-    files = []
+    """The per-run tables the eval stage writes (:class:`~paper_repro.evaluate.EvalSpec`
+    records: JSON, as a task carries them)."""
+    from paper_repro.evaluate import EvalSpec
+
+    specs = []
     for e in profile.evaluations:
         for pol in e.policies:
-            spec = {
+            settings = {
                 "disturbance": e.disturbance,
                 "levels": e.levels_for(job.env_id),
                 "episodes": e.episodes,
@@ -404,18 +301,18 @@ def _eval_files(profile: Profile, job: Job) -> list[dict[str, Any]]:
                 "alpha": e.alpha,
                 "seed": e.seed,
             }
-            files.append({"kind": "eval", "file": f"{e.disturbance}.{pol}.csv", "spec": spec})
+            specs.append(EvalSpec("eval", settings))
     if profile.risk is not None:
         for pol in profile.risk.policies:
-            spec = {
+            settings = {
                 "episodes": profile.risk.episodes,
                 "policy": pol,
                 "deterministic": profile.risk.deterministic,
                 "alpha": profile.risk.alpha,
                 "seed": profile.risk.seed,
             }
-            files.append({"kind": "risk", "file": f"risk.{pol}.csv", "spec": spec})
-    return files
+            specs.append(EvalSpec("risk", settings))
+    return [s.as_record() for s in specs]
 
 
 def _training_clock(run_dir: Path) -> float | None:
@@ -610,17 +507,6 @@ def _sigterm_as_exit():
         signal.signal(signal.SIGTERM, old)
 
 
-def _expected_rows(spec: dict[str, Any], kind: str, env_id: str) -> int:
-    """How many rows a per-run table made with ``spec`` holds (its levels, or 1 for risk)."""
-    if kind != "eval":
-        return 1
-    if spec["levels"] is not None:
-        return len(spec["levels"])
-    from paper_repro.disturbances import default_levels
-
-    return len(default_levels(spec["disturbance"], env_id))
-
-
 def _merged_path(results: Path, f: dict[str, Any]) -> Path:
     """The merged table a per-run table ``f`` (of :func:`_eval_files`) goes into."""
     if f["kind"] == "eval":
@@ -633,10 +519,10 @@ def _per_run_tables(results: Path, profile: Profile, job: Job) -> list[tuple[Pat
     validated (``evaluate.read_eval_table`` and its number of rows). Raises
     :class:`~paper_repro.io.CorruptFile` for the first one that is missing, cut, malformed or
     of an earlier version: the sweep evaluates that job again."""
-    from paper_repro.evaluate import read_eval_table
+    from paper_repro.evaluate import EvalSpec, read_eval_table
 
     redo = "the sweep evaluates the run again"
-    ev_dir = job.run_dir(results) / "eval"
+    ev_dir = job.run_dir(results) / runfolder.EVAL_DIR
     frames = []
     for f in _eval_files(profile, job):
         path = ev_dir / f["file"]
@@ -646,7 +532,7 @@ def _per_run_tables(results: Path, profile: Profile, job: Job) -> list[tuple[Pat
             table = read_eval_table(path, f["kind"])
         except CorruptFile as err:
             raise CorruptFile(err.path, err.problem, redo) from None
-        want = _expected_rows(f["spec"], f["kind"], job.env_id)
+        want = EvalSpec.from_record(f).expected_rows(job.env_id)
         if len(table) != want:
             raise CorruptFile(path, f"{len(table)} rows for {want}", redo)
         frames.append((_merged_path(results, f), table, path))
