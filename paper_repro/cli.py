@@ -121,10 +121,10 @@ def _train_group(args: argparse.Namespace) -> int:
 
 def _figures(args: argparse.Namespace) -> int:
     """The README's main job: make sure the profile's results exist, then run the notebooks."""
-    from paper_repro.notebooks import notebook_paths, run_all
+    from paper_repro.notebooks import notebook_runs, run_all
 
-    paths = notebook_paths(args.only)
-    needs_results = any(not p.stem.startswith("theory") for p in paths)
+    runs = notebook_runs(args.only)
+    needs_results = any(not r.name.startswith("theory") for r in runs)
     results = args.results
     if needs_results and not args.no_sweep:
         from paper_repro.profiles import load_profile
@@ -589,7 +589,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="small parameters (seconds per notebook); figures say QUICK RUN and go to "
         "build/quick-figures/ unless --figures-dir names a folder",
     )
-    f.add_argument("--only", nargs="*", default=None, help="notebook names to run")
+    f.add_argument("--only", nargs="*", default=None, help="notebooks or figures to run, by name")
     f.add_argument("--results", default=None, help="results folder (default results/<profile>)")
     f.add_argument("--jobs", type=int, default=None, help="parallel sweep jobs (default: cores)")
     f.add_argument("--no-sweep", action="store_true", help="use the results as they are")

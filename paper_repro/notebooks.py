@@ -16,6 +16,10 @@ Where things go (nothing writes into the tracked ``figures/`` unless asked to):
 * a notebook run by hand (papermill, JupyterLab) writes to its parameter's default,
   ``build/scratch-figures/`` (:data:`SCRATCH_FIGURES`).
 
+A notebook may run several times under names of its own (:data:`NOTEBOOK_VARIANTS`): the
+robustness figures, Figs. 2-5, are one notebook run once per figure, each run writing its
+figures and its executed copy under the figure's name (:func:`notebook_runs`).
+
 *Study notebooks* (:data:`STUDY_NOTEBOOKS`) belong to one profile of their own (the discount
 ablation, the CPPO sensitivity study) and read ``results/<that profile>`` whatever profile the
 figures are made for; they run when that folder's runs are complete and are skipped, saying
@@ -25,7 +29,11 @@ how to make them, otherwise.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+from paper_repro import robustness_figures
 
 REPO = Path(__file__).resolve().parent.parent
 NOTEBOOKS = REPO / "notebooks"
@@ -33,6 +41,11 @@ FIGURES = REPO / "figures"  # the shipped figures (tracked)
 BUILD = REPO / "build" / "notebooks"  # executed notebooks of the shipped figures
 QUICK_FIGURES = REPO / "build" / "quick-figures"  # paper-repro figures --quick
 SCRATCH_FIGURES = REPO / "build" / "scratch-figures"  # the notebooks' own figures_dir default
+# run name -> (notebook, the parameters of that run). One notebook draws the four robustness
+# figures; run under each figure's name, each keeps its own figures and executed copy.
+NOTEBOOK_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    name: (robustness_figures.NOTEBOOK, {"figure": name}) for name in robustness_figures.FIGURES
+}
 # notebook -> the profile whose results it reads (its parameter: <prefix>_results_dir).
 STUDY_NOTEBOOKS = {
     "ablation_discount": "ablation-discount",
@@ -79,20 +92,50 @@ def study_results_complete(profile: str, results_root: Path = REPO / "results") 
     return bool(jobs) and all(j.get("state") == "evaluated" for j in jobs)
 
 
-def notebook_paths(only: list[str] | None = None) -> list[Path]:
-    """Notebooks in run order (theory first, then the experiment figures)."""
-    paths = sorted(
-        NOTEBOOKS.glob("*.ipynb"), key=lambda p: (not p.stem.startswith("theory"), p.stem)
-    )
+def _run_order(name: str) -> tuple[bool, str]:
+    return (not name.startswith("theory"), name)
+
+
+def notebook_paths() -> list[Path]:
+    """The notebooks of ``notebooks/``, theory first."""
+    return sorted(NOTEBOOKS.glob("*.ipynb"), key=lambda p: _run_order(p.stem))
+
+
+@dataclass(frozen=True)
+class NotebookRun:
+    """One run of a notebook: the name of its figures and executed copy, the notebook, and
+    the parameters that make it this run (none for a notebook run under its own name)."""
+
+    name: str
+    path: Path
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+
+def notebook_runs(only: list[str] | None = None) -> list[NotebookRun]:
+    """What ``paper-repro figures`` runs, in order (theory first, then the experiment
+    figures): every notebook under its own name, one with :data:`NOTEBOOK_VARIANTS` once per
+    variant instead.
+
+    Args:
+        only: run names (``fig2_mass``), or notebook names (``fig_robustness``: all its runs).
+
+    Raises:
+        ValueError: ``only`` names neither a run nor a notebook.
+    """
+    variants: dict[str, list[NotebookRun]] = {}
+    for name, (notebook, parameters) in NOTEBOOK_VARIANTS.items():
+        run = NotebookRun(name, NOTEBOOKS / f"{notebook}.ipynb", parameters)
+        variants.setdefault(notebook, []).append(run)
+    runs = [r for p in notebook_paths() for r in variants.get(p.stem, [NotebookRun(p.stem, p)])]
+    runs.sort(key=lambda r: _run_order(r.name))
     if only:
         names = {Path(n).stem for n in only}
-        unknown = names - {p.stem for p in paths}
+        known = [r.name for r in runs] + sorted(variants)
+        unknown = names - set(known)
         if unknown:
-            raise ValueError(
-                f"unknown notebook(s) {sorted(unknown)}; available: {[p.stem for p in paths]}"
-            )
-        paths = [p for p in paths if p.stem in names]
-    return paths
+            raise ValueError(f"unknown notebook(s) {sorted(unknown)}; available: {known}")
+        runs = [r for r in runs if names & {r.name, r.path.stem}]
+    return runs
 
 
 def declared_parameters(path: Path) -> set[str]:
@@ -108,11 +151,14 @@ def notebooks_dir_for(figures_dir: str | Path) -> Path:
     return BUILD if figures == FIGURES.resolve() else figures / "notebooks"
 
 
-def run_notebook(path: Path, parameters: dict, out_dir: Path | None = None) -> Path:
+def run_notebook(
+    path: Path, parameters: dict, out_dir: Path | None = None, name: str | None = None
+) -> Path:
     """Execute one notebook (cwd: notebooks/) with the declared subset of ``parameters``.
 
-    The executed copy goes to ``out_dir`` (default: :func:`notebooks_dir_for` the
-    ``figures_dir`` parameter, or ``build/scratch-figures/notebooks`` without one).
+    The executed copy, ``<name>.ipynb`` (default: the notebook's own name), goes to
+    ``out_dir`` (default: :func:`notebooks_dir_for` the ``figures_dir`` parameter, or
+    ``build/scratch-figures/notebooks`` without one).
     """
     import papermill as pm
 
@@ -124,7 +170,7 @@ def run_notebook(path: Path, parameters: dict, out_dir: Path | None = None) -> P
         out_dir = notebooks_dir_for(params.get("figures_dir", SCRATCH_FIGURES))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    out = out_dir / path.name
+    out = out_dir / f"{name or path.stem}.ipynb"
     pm.execute_notebook(
         str(path),
         str(out),
@@ -174,22 +220,20 @@ def run_all(
     if results_dir is not None:
         params["results_dir"] = str(Path(results_dir).resolve())
     done = []
-    paths = [p for p in notebook_paths(only) if p.stem not in PROFILE_ONLY_NOTEBOOKS]
-    for i, path in enumerate(paths, 1):
-        study = STUDY_NOTEBOOKS.get(path.stem)
+    runs = [r for r in notebook_runs(only) if r.name not in PROFILE_ONLY_NOTEBOOKS]
+    for i, run in enumerate(runs, 1):
+        study = STUDY_NOTEBOOKS.get(run.name)
         if study is not None and not study_results_complete(study):
             print(
-                f"[{i}/{len(paths)}] {path.stem}: skipped, results/{study} is incomplete "
+                f"[{i}/{len(runs)}] {run.name}: skipped, results/{study} is incomplete "
                 f"(make it with `paper-repro sweep --profile {study}`)",
                 flush=True,
             )
             continue
         t0 = time.perf_counter()
-        print(f"[{i}/{len(paths)}] {path.stem} ...", flush=True)
-        done.append(run_notebook(path, params, out_dir))
-        print(
-            f"[{i}/{len(paths)}] {path.stem} done in {time.perf_counter() - t0:.1f} s", flush=True
-        )
+        print(f"[{i}/{len(runs)}] {run.name} ...", flush=True)
+        done.append(run_notebook(run.path, {**params, **run.parameters}, out_dir, run.name))
+        print(f"[{i}/{len(runs)}] {run.name} done in {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"figures in {figures}; executed notebooks in {out_dir}")
     if figures == FIGURES.resolve() and envs is None and algos is None:
         done += run_profile_figures(quick, only)
@@ -220,12 +264,13 @@ def run_profile_figures(
     ``figures/<profile>/`` (executed notebooks: ``build/notebooks/<profile>/``), made by the
     same notebooks as the main profile's and never overwriting them."""
     done = []
+    selected = {r.name for r in notebook_runs(only)}
     for profile, names in PROFILE_FIGURES.items():
         results = results_root / profile
         if not (results / "runs").is_dir():
             print(f"{profile}: no results in {results}; its figures are left as they are")
             continue
-        wanted = [n for n in names if not only or n in {Path(o).stem for o in only}]
+        runs = [r for r in notebook_runs(list(names)) if r.name in selected]
         figures = FIGURES / profile
         params = {
             "figures_dir": str(figures),
@@ -235,13 +280,15 @@ def run_profile_figures(
             "ablation_profile": profile,
             "ablation_results_dir": str(results.resolve()),
         }
-        for i, path in enumerate(notebook_paths(wanted) if wanted else [], 1):
+        for i, run in enumerate(runs, 1):
             t0 = time.perf_counter()
-            print(f"[{profile} {i}/{len(wanted)}] {path.stem} ...", flush=True)
-            done.append(run_notebook(path, params, BUILD / profile))
-            print(
-                f"[{profile} {i}/{len(wanted)}] {path.stem} done in {time.perf_counter() - t0:.1f} s"
+            print(f"[{profile} {i}/{len(runs)}] {run.name} ...", flush=True)
+            done.append(
+                run_notebook(run.path, {**params, **run.parameters}, BUILD / profile, run.name)
             )
-        if wanted:
+            print(
+                f"[{profile} {i}/{len(runs)}] {run.name} done in {time.perf_counter() - t0:.1f} s"
+            )
+        if runs:
             print(f"{profile}: figures in {figures}")
     return done

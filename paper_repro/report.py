@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from paper_repro.io import atomic_write, write_text_atomic
-from paper_repro.notebooks import BUILD, NOTEBOOKS, REPO
+from paper_repro.notebooks import BUILD, NOTEBOOKS, REPO, notebook_runs
 
 REPORT = REPO / "build" / "report"
 
@@ -137,9 +137,13 @@ def summary_line(name: str, summary: dict[str, Any]) -> str:
 
 
 def _first_heading(nb: Any) -> str | None:
+    """The first level-1 heading of a markdown cell or of a markdown output (a notebook that
+    draws several figures shows each figure's text as an output)."""
     for cell in nb.cells:
-        if cell.cell_type == "markdown":
-            m = re.search(r"^#\s+(.+)$", cell.source, flags=re.M)
+        texts = [cell.source] if cell.cell_type == "markdown" else []
+        texts += [o.get("data", {}).get("text/markdown", "") for o in cell.get("outputs", [])]
+        for text in texts:
+            m = re.search(r"^#\s+(.+)$", "".join(text), flags=re.M)
             if m:
                 return m.group(1).strip()
     return None
@@ -283,7 +287,7 @@ def build_report(
             "first, or name their folder with --notebooks-dir"
         )
     _copy_mathjax(out)
-    known = {p.stem for p in NOTEBOOKS.glob("*.ipynb")}
+    known = {p.stem for p in NOTEBOOKS.glob("*.ipynb")} | {r.name for r in notebook_runs()}
     sections: list[tuple[str, list[Page]]] = []
     for profile, folder in groups:
         pages = []

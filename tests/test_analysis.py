@@ -16,6 +16,7 @@ from paper_repro.analysis import results as R
 from paper_repro.analysis import stats as S
 from paper_repro.analysis import tables as T
 from paper_repro.evaluate import COLUMNS, RISK_COLUMNS
+from paper_repro.notebooks import notebook_runs
 
 # -- a synthetic results folder -------------------------------------------------------------------
 EVAL_COLUMNS = COLUMNS  # exactly what paper_repro.evaluate writes
@@ -1005,6 +1006,8 @@ def test_claims_with_six_seeds_hold(tmp_path):
 
 
 # -- the notebooks --------------------------------------------------------------------------------
+# The experiment notebooks' runs, by the name of their figures and executed copies (the four
+# robustness figures are runs of one notebook, fig_robustness).
 EXPERIMENT_NOTEBOOKS = [
     "fig1_training_curves",
     "table1_best_returns",
@@ -1018,20 +1021,21 @@ EXPERIMENT_NOTEBOOKS = [
     "compute",
 ]
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+RUNS = {r.name: r for r in notebook_runs()}
 
 
 @pytest.mark.parametrize("name", EXPERIMENT_NOTEBOOKS)
 def test_experiment_notebook_is_clean_and_parameterised(name):
     from paper_repro.notebooks import declared_parameters
 
-    path = NOTEBOOK_DIR / f"{name}.ipynb"
-    nb = json.loads(path.read_text())
+    run = RUNS[name]
+    nb = json.loads(run.path.read_text())
     for cell in nb["cells"]:
         if cell["cell_type"] == "code":
             assert not cell.get("outputs") and cell.get("execution_count") is None
-    assert {"figures_dir", "quick", "profile", "results_dir", "envs", "algos"} <= (
-        declared_parameters(path)
-    )
+    assert {"figures_dir", "quick", "profile", "results_dir", "envs", "algos"} | set(
+        run.parameters
+    ) <= declared_parameters(run.path)
     first_code = next(c for c in nb["cells"] if c["cell_type"] == "code")
     assert "parameters" in first_code["metadata"].get("tags", [])
 
@@ -1119,14 +1123,16 @@ def test_experiment_notebook_runs_on_synthetic_results(name, results5, tmp_path,
     from paper_repro.notebooks import run_notebook
     from paper_repro.plotting import LAYOUT_ENV
 
-    results = results5
+    results, run = results5, RUNS[name]
     monkeypatch.setenv(LAYOUT_ENV, str(tmp_path / "layout"))
     figures = tmp_path / "figures"
     run_notebook(
-        NOTEBOOK_DIR / f"{name}.ipynb",
-        {"figures_dir": str(figures), "quick": True, "results_dir": str(results)},
+        run.path,
+        {"figures_dir": str(figures), "quick": True, "results_dir": str(results), **run.parameters},
         out_dir=tmp_path / "build",
+        name=name,
     )
+    assert (tmp_path / "build" / f"{name}.ipynb").is_file()
     for fig_name in FIGURES_OF.get(name, [name]):
         for ext in ("png", "pdf"):
             assert (figures / f"{fig_name}.{ext}").stat().st_size > 0, f"{fig_name}.{ext} missing"

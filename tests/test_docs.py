@@ -103,6 +103,7 @@ def _notebook_text(path: Path) -> str:
         *PAGES,
         *sorted((REPO / "profiles").glob("*.toml")),
         *sorted((REPO / "notebooks").glob("*.ipynb")),
+        *sorted((REPO / "notebooks" / "text").glob("*.md")),  # texts the notebooks show
     ],
     ids=lambda p: p.name,
 )

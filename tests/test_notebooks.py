@@ -6,7 +6,15 @@ from pathlib import Path
 import pytest
 from test_analysis import EXPERIMENT_NOTEBOOKS, FIGURES_OF
 
-from paper_repro.notebooks import declared_parameters, notebook_paths, run_notebook
+from paper_repro import robustness_figures
+from paper_repro.notebooks import (
+    PROFILE_FIGURES,
+    declared_parameters,
+    notebook_paths,
+    notebook_runs,
+    run_all,
+    run_notebook,
+)
 
 NOTEBOOKS = notebook_paths()
 NOTEBOOK_BY_NAME = {p.stem: p for p in NOTEBOOKS}
@@ -16,7 +24,7 @@ EXPERIMENTS = EXPERIMENT_NOTEBOOKS
 
 
 def test_there_are_notebooks():
-    assert {p.stem for p in NOTEBOOKS} >= {
+    assert {r.name for r in notebook_runs()} >= {
         "theory_transition_bound",
         "theory_observation_bound",
         "theory_cvar_return_vs_value",
@@ -75,7 +83,75 @@ def test_smoke_profile_end_to_end_every_experiment_figure_is_written(tmp_path):
                 assert (figures / f"{fig_name}.{ext}").stat().st_size > 0, f"{fig_name}.{ext}"
         assert (figures / f"{name}.csv").stat().st_size > 0, f"{name}.csv missing"
         assert json.loads((figures / f"{name}_summary.json").read_text()), f"{name} summary empty"
+        assert (tmp_path / "build" / f"{name}.ipynb").is_file(), f"{name}: no executed copy"
     assert "undecided" in (figures / "claims.md").read_text()  # 2 seeds decide nothing
+
+
+# -- one notebook, four robustness figures ---------------------------------------------------------
+ROBUSTNESS = list(robustness_figures.FIGURES)
+
+
+def test_the_robustness_figures_are_runs_of_one_notebook_under_their_own_names():
+    runs = notebook_runs(["fig_robustness"])
+    assert [r.name for r in runs] == ROBUSTNESS == [
+        "fig2_mass", "fig3_observation_noise", "fig4_fgsm", "fig5_strong_attacks",
+    ]  # fmt: skip
+    for run in runs:
+        assert run.path.name == "fig_robustness.ipynb" and run.parameters == {"figure": run.name}
+        assert "figure" in declared_parameters(run.path)
+        assert not (run.path.parent / f"{run.name}.ipynb").exists()  # one home, not two
+    assert [r.name for r in notebook_runs(["fig4_fgsm"])] == ["fig4_fgsm"]
+    assert "fig_robustness" not in {r.name for r in notebook_runs()}
+    with pytest.raises(ValueError, match="unknown notebook.*fig7_mass"):
+        notebook_runs(["fig7_mass"])
+    every_run = {r.name for r in notebook_runs()}
+    for profile, names in PROFILE_FIGURES.items():
+        assert set(names) <= every_run, profile
+
+
+def test_the_robustness_notebook_writes_each_figure_under_its_old_names_with_its_text(tmp_path):
+    """One notebook run four times on a tiny results folder: each figure's files and executed
+    copy keep the figure's name, each shows that figure's text, and each plots its own rows."""
+    import nbformat
+    from test_analysis import write_synthetic_results
+
+    from paper_repro.report import _first_heading
+
+    results = write_synthetic_results(tmp_path / "synthetic", algos=("ppo", "cppo"), seeds=(0, 1))
+    figures, build = tmp_path / "figures", tmp_path / "build"
+    done = run_all(
+        profile="synthetic",
+        figures_dir=figures,
+        quick=True,
+        only=["fig_robustness"],
+        results_dir=results,
+        out_dir=build,
+    )
+    assert [p.name for p in done] == [f"{name}.ipynb" for name in ROBUSTNESS]
+    rows = {}
+    for name in ROBUSTNESS:
+        for ext in ("png", "pdf", "csv"):
+            assert (figures / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext}"
+        rows[name] = json.loads((figures / f"{name}_summary.json").read_text())["disturbances"]
+        nb = nbformat.read(build / f"{name}.ipynb", as_version=4)
+        shown = [
+            "".join(out["data"]["text/markdown"])
+            for cell in nb.cells
+            for out in cell.get("outputs", [])
+            if "text/markdown" in out.get("data", {})
+        ]
+        assert shown == [robustness_figures.figure_text(name)], name
+        assert _first_heading(nb) == shown[0].splitlines()[0].removeprefix("# ")
+    assert _first_heading(nbformat.read(build / "fig2_mass.ipynb", as_version=4)) == (
+        "Fig. 2: return under a transition disturbance (body mass)"
+    )
+    # The synthetic results have no authors' mass mode: Fig. 2 draws the one row they have.
+    assert rows == {
+        "fig2_mass": ["mass"],
+        "fig3_observation_noise": ["noise"],
+        "fig4_fgsm": ["fgsm"],
+        "fig5_strong_attacks": ["critic", "mad"],
+    }
 
 
 # -- where figures go: never into the tracked figures/ unless asked --------------------------

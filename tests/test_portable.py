@@ -13,7 +13,7 @@ import pytest
 from test_sweep import tiny_profile, write_profile
 
 from paper_repro.io import atomic_write, portable_path, read_table, write_table_atomic
-from paper_repro.notebooks import NOTEBOOKS, REPO, run_notebook
+from paper_repro.notebooks import REPO, notebook_runs, run_notebook
 from paper_repro.sweep import LOG_NAME, make_portable, sweep
 
 UNTRACKED = (LOG_NAME, ".sweep.lock", "checkpoint.safetensors")
@@ -37,16 +37,18 @@ def contents(snap: dict[str, tuple[bytes, int]]) -> dict[str, bytes]:
 
 
 def make_figures(project: Path) -> None:
-    for name in FIGURE_NOTEBOOKS:
+    for run in notebook_runs(FIGURE_NOTEBOOKS):
         run_notebook(
-            NOTEBOOKS / f"{name}.ipynb",
+            run.path,
             {
                 "figures_dir": str(project / "figures"),
                 "quick": True,
                 "profile": "tiny",
                 "results_dir": str(project / "results"),
+                **run.parameters,
             },
             out_dir=project / "build",
+            name=run.name,
         )
 
 
