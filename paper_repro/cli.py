@@ -121,10 +121,10 @@ def _train_group(args: argparse.Namespace) -> int:
 
 def _figures(args: argparse.Namespace) -> int:
     """The README's main job: make sure the profile's results exist, then run the notebooks."""
-    from paper_repro.notebooks import notebook_paths, run_all
+    from paper_repro.notebooks import notebook_runs, run_all
 
-    paths = notebook_paths(args.only)
-    needs_results = any(not p.stem.startswith("theory") for p in paths)
+    runs = notebook_runs(args.only)
+    needs_results = any(not r.name.startswith("theory") for r in runs)
     results = args.results
     if needs_results and not args.no_sweep:
         from paper_repro.profiles import load_profile
@@ -632,7 +632,9 @@ def _add_figures_parser(subcommands: Subcommands) -> None:
         help="small parameters (seconds per notebook); figures say QUICK RUN and go to "
         "build/quick-figures/ unless --figures-dir names a folder",
     )
-    parser.add_argument("--only", nargs="*", default=None, help="notebook names to run")
+    parser.add_argument(
+        "--only", nargs="*", default=None, help="notebooks or figures to run, by name"
+    )
     parser.add_argument(
         "--results", default=None, help="results folder (default results/<profile>)"
     )
