@@ -68,8 +68,8 @@ from paper_repro.io import (
 )
 from paper_repro.nets import Critic, GaussianActor
 from paper_repro.perturb import (
-    _mujoco_parts,
     format_level,
+    mujoco_parts,
     original_torso_mass,
     scale_body_mass,
 )
@@ -326,7 +326,10 @@ def run_episodes(
 
 
 # -- validation -------------------------------------------------------------------------------
-def _check_common(disturbance: str, episodes: int, policy: str, alpha: float, seed: int) -> None:
+def check_evaluation_settings(
+    disturbance: str, episodes: int, policy: str, alpha: float, seed: int
+) -> None:
+    """A ValueError naming the first setting of an evaluation that is not allowed, and what is."""
     get_disturbance(disturbance)  # ValueError naming the registered ones
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer; got {episodes!r}")
@@ -337,7 +340,8 @@ def _check_common(disturbance: str, episodes: int, policy: str, alpha: float, se
         raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
 
 
-def _make_envs(cfg: BaseConfig, n: int) -> list[gym.Env]:
+def make_eval_envs(cfg: BaseConfig, n: int) -> list[gym.Env]:
+    """``n`` copies of the run's env, one per evaluation episode (each keeps its own stream)."""
     return [make_env(cfg.env_id, max_episode_steps=cfg.max_ep_len) for _ in range(n)]
 
 
@@ -461,7 +465,7 @@ def evaluate_runs(
     Returns:
         DataFrame with :data:`COLUMNS`, the requested rows in order (run, then level).
     """
-    _check_common(disturbance, episodes, policy, alpha, seed)
+    check_evaluation_settings(disturbance, episodes, policy, alpha, seed)
     episodes, seed = int(episodes), int(seed)
     if levels is not None:
         levels = check_levels(disturbance, levels)
@@ -477,7 +481,7 @@ def evaluate_runs(
         if get_disturbance(disturbance).is_mass:
             probe = make_env(cfg.env_id)
             try:
-                _mujoco_parts(probe)
+                mujoco_parts(probe)
             except ValueError as err:
                 raise ValueError(f"{r}: cannot apply a mass disturbance: {err}") from err
             finally:
@@ -586,7 +590,7 @@ def _evaluate_locked(
                             bar.update(1)
                         continue
                     if envs is None:
-                        envs = _make_envs(cfg, episodes)
+                        envs = make_eval_envs(cfg, episodes)
                     torch.set_num_threads(1)
                     batch = run_episodes(
                         actor, critic, envs, disturbance, float(level), seed, deterministic
@@ -692,7 +696,7 @@ def policy_risk_stats(
     episode counts) already in it are kept, and this call's runs replace their own rows; one
     writer at a time.
     """
-    _check_common("none", episodes, policy, alpha, seed)
+    check_evaluation_settings("none", episodes, policy, alpha, seed)
     run_dirs = [str(r) for r in run_dirs]
     if not run_dirs:
         raise ValueError("no run folders given")
@@ -740,7 +744,7 @@ def _risk_rows(
     try:
         for r in run_dirs:
             actor, critic, cfg, ident = agents[r]
-            envs = _make_envs(cfg, int(episodes))
+            envs = make_eval_envs(cfg, int(episodes))
             try:
                 torch.set_num_threads(1)
                 batch = run_episodes(

@@ -89,7 +89,7 @@ _SCALE_ATTR = "_paper_repro_mass_scale"
 _CONST_ATTR = "_paper_repro_constants_changed"  # derived constants differ from the compiled ones
 
 
-def _mujoco_parts(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
+def mujoco_parts(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
     base = env.unwrapped
     model, data = getattr(base, "model", None), getattr(base, "data", None)
     name = env.spec.id if env.spec is not None else type(base).__name__
@@ -104,7 +104,7 @@ def _mujoco_parts(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
 
 
 def _originals(env: gym.Env) -> _MassState:
-    model, _ = _mujoco_parts(env)
+    model, _ = mujoco_parts(env)
     base = env.unwrapped
     orig = getattr(base, _ORIGINAL_ATTR, None)
     if orig is None:
@@ -134,7 +134,7 @@ def scale_body_mass(env: gym.Env, k: float, mode: str = "uniform") -> None:
         raise ValueError(f"mass scale k must be a positive finite number; got {k!r}")
     if mode not in MASS_MODES:
         raise ValueError(f"unknown mass mode {mode!r}; allowed: {', '.join(MASS_MODES)}")
-    model, data = _mujoco_parts(env)
+    model, data = mujoco_parts(env)
     orig = _originals(env)
     model.body_mass[1:] = orig.body_mass[1:] * k
     # The authors' mode keeps the compiled inertia and constants; restoring them (rather than
@@ -157,7 +157,7 @@ def scale_body_mass(env: gym.Env, k: float, mode: str = "uniform") -> None:
 
 def torso_mass(env: gym.Env) -> float:
     """Current mass of body 1 (the torso in the locomotion tasks), in today's MuJoCo units (kg)."""
-    model, _ = _mujoco_parts(env)
+    model, _ = mujoco_parts(env)
     return float(model.body_mass[1])
 
 
@@ -167,7 +167,7 @@ def original_torso_mass(env: gym.Env) -> float:
 
 
 def total_mass(env: gym.Env) -> float:
-    model, _ = _mujoco_parts(env)
+    model, _ = mujoco_parts(env)
     return float(model.body_mass[1:].sum())
 
 

@@ -107,9 +107,9 @@ def play(
     ``video_seconds`` of simulated time if given (the returns are of whole episodes).
     """
     from paper_repro.disturbances import check_levels
-    from paper_repro.evaluate import _check_common, load_agent
+    from paper_repro.evaluate import check_evaluation_settings, load_agent
 
-    _check_common(disturbance, episodes, policy, 0.9, seed)
+    check_evaluation_settings(disturbance, episodes, policy, 0.9, seed)
     if levels is None:
         if disturbance != UNDISTURBED:
             raise ValueError(f"--disturbance {disturbance} needs --levels")
@@ -164,10 +164,10 @@ def _play_level(
     every: int,
 ) -> tuple[Any, list[np.ndarray]]:
     """One level's batch of episodes; with ``size``, every ``every``-th frame of episode 0."""
-    from paper_repro.evaluate import _make_envs, run_episodes
+    from paper_repro.evaluate import make_eval_envs, run_episodes
 
     actor, critic, cfg = agent
-    envs = _make_envs(cfg, episodes)
+    envs = make_eval_envs(cfg, episodes)
     frames: list[np.ndarray] = []
     seen = [0]
 

@@ -120,3 +120,18 @@ def test_no_function_is_longer_than_the_limit_or_than_it_was():
     assert not too_long, too_long
     fixed = {k for k in LONG_FUNCTIONS if lengths.get(k, 0) <= MAX_FUNCTION_LINES}
     assert not fixed, f"now within the limit; remove from LONG_FUNCTIONS: {sorted(fixed)}"
+
+
+def test_no_module_imports_another_modules_private_names():
+    # A name with a leading underscore is its module's own: another module that needs it
+    # needs a public function (or the code belongs in that module).
+    private = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("paper_repro"):
+                private += [
+                    f"{path.relative_to(PACKAGE)}: {node.module}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")
+                ]
+    assert not private, private

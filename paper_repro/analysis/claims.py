@@ -192,7 +192,8 @@ CORRECTION_COLUMNS = [
 ]  # fmt: skip
 
 
-def _values(df: pd.DataFrame, algo: str, value: str, env_id: str | None = None) -> np.ndarray:
+def run_values(df: pd.DataFrame, algo: str, value: str, env_id: str | None = None) -> np.ndarray:
+    """The finite ``value`` of every run of ``algo`` (on ``env_id`` if given), one per run."""
     if value not in df:  # a measure these results do not have (yet): no runs to compare
         return np.array([])
     sub = df[df["algo"] == algo]
@@ -221,8 +222,8 @@ def compare(
     smaller. Returns the numeric columns of :data:`CLAIM_COLUMNS` plus the verdict.
     """
     sign = 1.0 if higher_is_better else -1.0
-    xs = {e: _values(df, target, value, e) for e in env_ids}
-    ys = {e: _values(df, baseline, value, e) for e in env_ids}
+    xs = {e: run_values(df, target, value, e) for e in env_ids}
+    ys = {e: run_values(df, baseline, value, e) for e in env_ids}
     n_t = min((v.size for v in xs.values()), default=0)
     n_b = min((v.size for v in ys.values()), default=0)
     out: dict[str, Any] = {
@@ -278,8 +279,8 @@ def effect_columns(
     reference of :data:`EFFECT_REFERENCE` / the baseline's |IQM|), the margin of
     :data:`EQUIVALENCE_MARGINS`, the TOST p-value and the equivalence verdict. NaN / "no data"
     where a group is empty or the reference is not positive."""
-    xs = {e: _values(df, target, value, e) for e in env_ids}
-    ys = {e: _values(df, baseline, value, e) for e in env_ids}
+    xs = {e: run_values(df, target, value, e) for e in env_ids}
+    ys = {e: run_values(df, baseline, value, e) for e in env_ids}
     margin = EQUIVALENCE_MARGINS.get(value, MARGIN)
     out: dict[str, Any] = dict.fromkeys(EFFECT_COLUMNS, math.nan)
     out.update(effect_kind="", margin=margin, equivalence="no data")
@@ -292,7 +293,7 @@ def effect_columns(
     if value in EFFECT_ABSOLUTE:
         scale = dict.fromkeys(env_ids, 1.0)
     elif value in EFFECT_REFERENCE:
-        ref = {e: _values(df, baseline, EFFECT_REFERENCE[value], e) for e in env_ids}
+        ref = {e: run_values(df, baseline, EFFECT_REFERENCE[value], e) for e in env_ids}
         scale = {e: abs(float(iqm(r))) if r.size else math.nan for e, r in ref.items()}
     elif kind == "difference":
         scale = {e: abs(float(iqm(ys[e]))) for e in env_ids}
@@ -363,7 +364,8 @@ def return_claims(
                     ids = [
                         i
                         for i in ids
-                        if _values(best, t, metric, i).size and _values(best, b, metric, i).size
+                        if run_values(best, t, metric, i).size
+                        and run_values(best, b, metric, i).size
                     ]
                     if not ids:
                         continue
@@ -400,7 +402,8 @@ def robustness_claims(
                 for e in sorted_envs(sub["env_id"]):
                     for metric, higher in (("ret_disturbed", True), ("drop", False)):
                         if not (
-                            _values(sub, t, metric, e).size and _values(sub, b, metric, e).size
+                            run_values(sub, t, metric, e).size
+                            and run_values(sub, b, metric, e).size
                         ):
                             continue
                         s = compare(sub, metric, t, b, [e], higher, n_boot, min_seeds=min_seeds)
@@ -484,14 +487,16 @@ def low_vfr_claims(
         for b in [a for a in others if a in have]:
             for e in sorted_envs(risk["env_id"]):
                 for metric in ("vfr_critic", "vfr_mc"):
-                    if not (_values(risk, t, metric, e).size and _values(risk, b, metric, e).size):
+                    if not (
+                        run_values(risk, t, metric, e).size and run_values(risk, b, metric, e).size
+                    ):
                         continue
                     s = compare(risk, metric, t, b, [e], False, n_boot, min_seeds=min_seeds)
                     rows.append(_claim_row("low_vfr", e, "none", metric, t, b, s))
                 for d in disturbances:
                     sub = robust[robust["disturbance"] == d] if not robust.empty else robust
                     if sub.empty or not (
-                        _values(sub, t, "drop", e).size and _values(sub, b, "drop", e).size
+                        run_values(sub, t, "drop", e).size and run_values(sub, b, "drop", e).size
                     ):
                         continue
                     s = compare(sub, "drop", t, b, [e], False, n_boot, min_seeds=min_seeds)
@@ -533,7 +538,7 @@ def ablation_claims(
             envs = [
                 e
                 for e in sorted_envs(df["env_id"])
-                if _values(df, t, metric, e).size and _values(df, b, metric, e).size
+                if run_values(df, t, metric, e).size and run_values(df, b, metric, e).size
             ]
             for e in envs + (["all"] if len(envs) > 1 else []):
                 ids = envs if e == "all" else [e]
@@ -867,7 +872,7 @@ def keep_complete_seeds(
     return df[[p in keep for p in pairs]]
 
 
-def _welch_row(values: np.ndarray, paper: tuple[float, float, int]) -> dict[str, Any]:
+def welch_against_published(values: np.ndarray, paper: tuple[float, float, int]) -> dict[str, Any]:
     """Our runs' mean against a published mean +- std over n runs: Welch's t-test from the
     summary statistics (the paper gives no runs), and a 95 % interval of our mean."""
     from scipy import stats as st
@@ -919,14 +924,14 @@ def paper_hopper_claims(
         )
         if df.empty:
             continue
-        x = _values(df, t, metric, env)
+        x = run_values(df, t, metric, env)
         if b.startswith("paper:"):
             if not x.size:
                 continue
-            stats = _welch_row(x, PAPER_HOPPER_NUMBERS[b.split(":", 1)[1]])
+            stats = welch_against_published(x, PAPER_HOPPER_NUMBERS[b.split(":", 1)[1]])
             stats.update(effect_columns(df, metric, t, "", []))  # no runs: no effect
         else:
-            if not (x.size and _values(df, b, metric, env).size):
+            if not (x.size and run_values(df, b, metric, env).size):
                 continue
             stats = compare(df, metric, t, b, [env], higher, n_boot)
         claim = (

@@ -33,11 +33,11 @@ from paper_repro.analysis.claims import (
     CLAIM_OF_DISTURBANCE,
     CLAIM_TEXT,
     PAPER_EMPHASIS,
-    _values,
-    _welch_row,
     compare,
     correct_families,
     effect_columns,
+    run_values,
+    welch_against_published,
 )
 from paper_repro.analysis.results import env_family
 from paper_repro.analysis.stats import MIN_SEEDS, N_BOOT, verdict_text
@@ -124,7 +124,7 @@ def _paper_stats(row: PlannedRow, df: pd.DataFrame) -> dict[str, Any] | None:
     from paper_repro.analysis.tables import paper_table1
 
     env = row.envs[0]
-    x = _values(df, row.target, row.metric, env)
+    x = run_values(df, row.target, row.metric, env)
     if not x.size:
         return None
     table = paper_table1()
@@ -133,7 +133,7 @@ def _paper_stats(row: PlannedRow, df: pd.DataFrame) -> dict[str, Any] | None:
     if hit.empty:
         return None
     m, sd, n = (float(hit[c].iloc[0]) for c in ("mean", "std", "n"))
-    return _welch_row(x, (m, sd, int(n)))
+    return welch_against_published(x, (m, sd, int(n)))
 
 
 def planned_claims(
@@ -149,8 +149,8 @@ def planned_claims(
         df = measure_frame(frames, r.metric, r.disturbance) if r.kind != "spearman" else None
         if r.kind == "compare":
             if df.empty or not all(
-                _values(df, r.target, r.metric, e).size
-                and _values(df, r.baseline, r.metric, e).size
+                run_values(df, r.target, r.metric, e).size
+                and run_values(df, r.baseline, r.metric, e).size
                 for e in r.envs
             ):
                 continue

@@ -14,24 +14,24 @@ from paper_repro import tabular as tab
 BOUND_TOL = 1e-10
 
 
-def _ratio(actual: float, bound: float, tol: float = 1e-13) -> float:
+def bound_ratio(actual: float, bound: float, tol: float = 1e-13) -> float:
     """``actual / bound`` with 0/0 := 0 and x/0 := inf for x > tol."""
     if bound > 0:
         return actual / bound
     return 0.0 if actual <= tol else math.inf
 
 
-def _finite_max(x: pd.Series) -> float | None:
+def finite_max(x: pd.Series) -> float | None:
     x = pd.to_numeric(x, errors="coerce").replace([np.inf, -np.inf], np.nan).dropna()
     return None if x.empty else float(x.max())
 
 
-def _py(obj: Any) -> Any:
+def as_python(obj: Any) -> Any:
     """Turn numpy scalars into Python scalars (for JSON)."""
     if isinstance(obj, dict):
-        return {k: _py(v) for k, v in obj.items()}
+        return {k: as_python(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_py(v) for v in obj]
+        return [as_python(v) for v in obj]
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from paper_repro import risk
-from paper_repro.theory.common import _py
+from paper_repro.theory.common import as_python
 
 
 def cvar_primal_lp(z: np.ndarray, p: np.ndarray, alpha: float, solver: str = "HIGHS"):
@@ -187,4 +187,4 @@ def check_cvar_lp(
         "paper_constant": None,
         "solver": "HIGHS via cvxpy",
     }
-    return df, _py(summary)
+    return df, as_python(summary)

@@ -14,7 +14,7 @@ import pandas as pd
 
 from paper_repro import risk
 from paper_repro import tabular as tab
-from paper_repro.theory.common import BOUND_TOL, _py, finite_horizon_instance
+from paper_repro.theory.common import BOUND_TOL, as_python, finite_horizon_instance
 
 
 def literal_lower_tail_mean(values: np.ndarray, alpha: float, probs: np.ndarray) -> float:
@@ -149,7 +149,7 @@ def check_theorem3(
             "literal_lower_tail_V": ce["literal_lower_tail_V"],
         },
     }
-    return df, _py(summary)
+    return df, as_python(summary)
 
 
 def theorem3_monte_carlo(

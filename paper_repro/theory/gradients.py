@@ -13,7 +13,7 @@ import pandas as pd
 
 from paper_repro import risk
 from paper_repro import tabular as tab
-from paper_repro.theory.common import _py
+from paper_repro.theory.common import as_python
 
 
 def lagrangian(
@@ -176,4 +176,4 @@ def check_lagrangian_gradients(
         "smallest_constant": None,
         "paper_constant": None,
     }
-    return df, _py(summary)
+    return df, as_python(summary)

@@ -15,7 +15,13 @@ import pandas as pd
 
 from paper_repro import risk
 from paper_repro import tabular as tab
-from paper_repro.theory.common import BOUND_TOL, _finite_max, _py, _ratio, finite_horizon_instance
+from paper_repro.theory.common import (
+    BOUND_TOL,
+    as_python,
+    bound_ratio,
+    finite_horizon_instance,
+    finite_max,
+)
 
 THEOREM4_ELEMENTARY_FACTS = (
     "pi_s feasible: J_c = J_s and the bound reads J_s <= M; pi_s infeasible: J_c >= "
@@ -128,7 +134,7 @@ def check_theorem4(
                         "rhs": rhs,
                         "rhs_M_rmax": rhs_rmax,
                         "slack": j_c - rhs,
-                        "constant_needed": _ratio(j_s - j_c, denom),
+                        "constant_needed": bound_ratio(j_s - j_c, denom),
                         "non_vacuous": bool(rhs > d_min),
                         "rhs_below_beta": bool(rhs < beta),
                     }
@@ -166,8 +172,8 @@ def check_theorem4(
         "n_rows_some_feasible_policy_below_rhs_pi_s_infeasible": int(
             df.loc[~df["pi_s_feasible"], "some_feasible_below_rhs"].sum()
         ),
-        "max_ratio": _finite_max(df["constant_needed"]),
-        "smallest_constant": _finite_max(df["constant_needed"]),
+        "max_ratio": finite_max(df["constant_needed"]),
+        "smallest_constant": finite_max(df["constant_needed"]),
         "paper_constant": 1.0,
         "bound_form": "J_s - J_c <= c * alpha (M - J_s) / (1 - alpha)",
         "tail_convention": tail_convention,
@@ -197,7 +203,7 @@ def check_theorem4(
             for conv in ("lower_mass_1_minus_alpha", "lower_mass_alpha")
         },
     }
-    return df, _py(summary)
+    return df, as_python(summary)
 
 
 def constrained_optimum(

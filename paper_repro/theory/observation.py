@@ -14,14 +14,14 @@ import numpy as np
 import pandas as pd
 
 from paper_repro import tabular as tab
-from paper_repro.theory.common import BOUND_TOL, _finite_max, _py, _ratio
+from paper_repro.theory.common import BOUND_TOL, as_python, bound_ratio, finite_max
 from paper_repro.theory.zhang import (
     COMPARISON_RTOL,
     ZHANG_CONDITION,
     ZHANG_SOURCE,
-    _vfr_fraction,
     compare_bounds,
     theorem2_bound,
+    vfr_as_fraction,
     zhang_bound_original,
     zhang_bound_restated,
     zhang_comparison_instances,
@@ -83,19 +83,19 @@ def observation_identity(mdp: tab.TabularMDP, pi: np.ndarray, nu: np.ndarray) ->
         "eps_pi": eps,
         "expected_tv": float(d_nu @ tv_s),
         "vfr": vfr,
-        "vfr_fraction": _vfr_fraction(vfr, g, rmax),
+        "vfr_fraction": vfr_as_fraction(vfr, g, rmax),
         "max_abs_V": float(np.abs(V).max()),
         "max_abs_R": rmax,
         "bound_paper": bound,
         "bound_zhang_original": zhang,
         "bound_zhang_restated": restated,
         "bound_qspan": bound_qspan,
-        "ratio_paper": _ratio(diff, bound),
-        "ratio_zhang_original": _ratio(diff, zhang),
-        "ratio_zhang_restated": _ratio(diff, restated),
-        "ratio_qspan": _ratio(diff, bound_qspan),
-        "ratio_T1": _ratio(abs(T1), k * eps * vfr),
-        "ratio_T2": _ratio(abs(T2), 2 / (1 - g) * eps * rmax),
+        "ratio_paper": bound_ratio(diff, bound),
+        "ratio_zhang_original": bound_ratio(diff, zhang),
+        "ratio_zhang_restated": bound_ratio(diff, restated),
+        "ratio_qspan": bound_ratio(diff, bound_qspan),
+        "ratio_T1": bound_ratio(abs(T1), k * eps * vfr),
+        "ratio_T2": bound_ratio(abs(T2), 2 / (1 - g) * eps * rmax),
         "paper_over_zhang_original": bound / zhang if zhang > 0 else math.nan,
         "paper_over_zhang_restated": bound / restated if restated > 0 else math.nan,
         "paper_vs_zhang_original": compare_bounds(bound, zhang),
@@ -223,13 +223,13 @@ def check_theorem2(
         "n_violations": int(df["violates_paper"].sum()),
         "n_violations_T1_bound": int(df["violates_T1_bound"].sum()),
         "n_violations_T2_bound": int(df["violates_T2_bound"].sum()),
-        "max_ratio": _finite_max(df["ratio_paper"]),
-        "max_ratio_T1": _finite_max(df["ratio_T1"]),
-        "max_ratio_T2": _finite_max(df["ratio_T2"]),
-        "max_ratio_qspan_bound": _finite_max(df["ratio_qspan"]),
-        "smallest_constant": _finite_max(df["ratio_paper"]),
+        "max_ratio": finite_max(df["ratio_paper"]),
+        "max_ratio_T1": finite_max(df["ratio_T1"]),
+        "max_ratio_T2": finite_max(df["ratio_T2"]),
+        "max_ratio_qspan_bound": finite_max(df["ratio_qspan"]),
+        "smallest_constant": finite_max(df["ratio_paper"]),
         "smallest_constant_incl_tight_instances": max(
-            [_finite_max(df["ratio_paper"]) or 0.0] + [v["ratio_paper"] for v in tight.values()]
+            [finite_max(df["ratio_paper"]) or 0.0] + [v["ratio_paper"] for v in tight.values()]
         ),
         "paper_constant": 1.0,
         "bound_form": "|J - J_nu| <= c * (gamma/(1-gamma) eps VFR + 2/(1-gamma) eps max|R|)",
@@ -275,7 +275,7 @@ def check_theorem2(
                 "paper_vs_zhang_restated",
             ]
         ].to_dict(orient="records"),
-        "max_paper_over_zhang_original_incl_hand_made": _finite_max(
+        "max_paper_over_zhang_original_incl_hand_made": finite_max(
             both.loc[both["eps_pi"] > 0, "paper_over_zhang_original"]
         ),
         "n_violations_zhang_original": int(df["violates_zhang_original"].sum()),
@@ -296,7 +296,7 @@ def check_theorem2(
         "all_vfr_le_2maxV": bool(df["vfr_le_2maxV"].all()),
         "all_maxV_le_maxR_over_1mg": bool(df["maxV_le_maxR_over_1mg"].all()),
     }
-    return df, _py(summary)
+    return df, as_python(summary)
 
 
 def _comparison_counts(rows: pd.DataFrame, reference: str) -> dict[str, Any]:
@@ -310,8 +310,8 @@ def _comparison_counts(rows: pd.DataFrame, reference: str) -> dict[str, Any]:
         "n_tighter": int((cls == "tighter").sum()),
         "n_equal": int((cls == "equal").sum()),
         "n_looser": int((cls == "looser").sum()),
-        "max_paper_over_zhang": _finite_max(paper / ref.where(ref > 0)),
-        "max_zhang_over_paper": _finite_max(ref / paper.where(paper > 0)),
+        "max_paper_over_zhang": finite_max(paper / ref.where(ref > 0)),
+        "max_zhang_over_paper": finite_max(ref / paper.where(paper > 0)),
         "median_paper_over_zhang": (
             float((paper / ref.where(ref > 0)).median()) if len(rows) else None
         ),
@@ -323,7 +323,7 @@ def _comparison_counts(rows: pd.DataFrame, reference: str) -> dict[str, Any]:
                 "n_tighter": int((sub[f"paper_vs_{reference}"] == "tighter").sum()),
                 "n_equal": int((sub[f"paper_vs_{reference}"] == "equal").sum()),
                 "n_looser": int((sub[f"paper_vs_{reference}"] == "looser").sum()),
-                "max_paper_over_zhang": _finite_max(
+                "max_paper_over_zhang": finite_max(
                     sub["bound_paper"]
                     / sub[f"bound_{reference}"].where(sub[f"bound_{reference}"] > 0)
                 ),

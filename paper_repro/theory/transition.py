@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from paper_repro import tabular as tab
-from paper_repro.theory.common import BOUND_TOL, _finite_max, _py, _ratio
+from paper_repro.theory.common import BOUND_TOL, as_python, bound_ratio, finite_max
 
 
 def transition_identity(mdp: tab.TabularMDP, pi: np.ndarray, P_hat: np.ndarray) -> dict[str, Any]:
@@ -64,9 +64,9 @@ def transition_identity(mdp: tab.TabularMDP, pi: np.ndarray, P_hat: np.ndarray) 
         "bound_paper": 2 * k * max_tv * vfr,
         "bound_proof": k * max_tv * vfr,
         "bound_proof_expected_tv": k * exp_tv * vfr,
-        "ratio_paper": _ratio(diff, 2 * k * max_tv * vfr),
-        "constant_needed": _ratio(diff, k * max_tv * vfr),
-        "ratio_expected_tv": _ratio(diff, k * exp_tv * vfr),
+        "ratio_paper": bound_ratio(diff, 2 * k * max_tv * vfr),
+        "constant_needed": bound_ratio(diff, k * max_tv * vfr),
+        "ratio_expected_tv": bound_ratio(diff, k * exp_tv * vfr),
     }
 
 
@@ -166,9 +166,9 @@ def check_theorem1(
         "n_violations": int(df["violates_paper"].sum()),
         "n_violations_constant_1": int(df["violates_proof_constant"].sum()),
         "n_violations_expected_tv_bound": int(df["violates_expected_tv"].sum()),
-        "max_ratio": _finite_max(df["ratio_paper"]),
-        "smallest_constant": _finite_max(df["constant_needed"]),
-        "smallest_constant_incl_tight_instance": max(_finite_max(df["constant_needed"]), *tight),
+        "max_ratio": finite_max(df["ratio_paper"]),
+        "smallest_constant": finite_max(df["constant_needed"]),
+        "smallest_constant_incl_tight_instance": max(finite_max(df["constant_needed"]), *tight),
         "tight_instance_constant": [float(t) for t in tight],
         "paper_constant": 2.0,
         "proof_constant": 1.0,
@@ -181,4 +181,4 @@ def check_theorem1(
             df.loc[df["ratio_form_defined"], "ratio_form_error"].max()
         ),
     }
-    return df, _py(summary)
+    return df, as_python(summary)

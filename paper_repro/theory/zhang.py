@@ -99,7 +99,7 @@ def zhang_condition_class(
     return "looser" if margin > 0 else "tighter"
 
 
-def _vfr_fraction(vfr: float, gamma: float, rmax: float) -> float:
+def vfr_as_fraction(vfr: float, gamma: float, rmax: float) -> float:
     """``VFR / (2 max|R| / (1-gamma))``, the VFR as a fraction of its largest possible value."""
     return vfr * (1 - gamma) / (2 * rmax) if rmax > 0 else math.nan
 
