@@ -11,6 +11,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -444,7 +445,9 @@ def _train_level(
             return
         group = [r for r in live if r.epoch == epochs[0]]
         until = epochs[1] if len(epochs) > 1 else None
-        stopped = _train_group(group, until, progress_bar, stop_after_epochs, batched_critic)
+        stopped = _GroupTraining(
+            group, until, progress_bar, stop_after_epochs, batched_critic
+        ).run()
         if stopped:
             return
 
@@ -479,181 +482,212 @@ def _group_envs(runs: list[_Run]) -> EnvBatch:
     return envs
 
 
-def _train_group(
-    runs: list[_Run],
-    until: int | None,
-    progress_bar: bool,
-    stop_after_epochs: int | None,
-    batched_critic: bool,
-) -> bool:
-    """Epochs of ``runs`` (all at the same epoch) until ``until`` or their end. Returns True if
-    it stopped early as asked by ``stop_after_epochs`` (as if killed)."""
-    cfg = runs[0].cfg
-    start_epoch = runs[0].epoch
-    end_epoch = cfg.epochs if until is None else min(until, cfg.epochs)
-    envs = _group_envs(runs)
-    bar = None
-    if progress_bar:
-        from tqdm.auto import tqdm
+@dataclass
+class _EpochResult:
+    """What one run of a group made in one epoch, for its record and checkpoint."""
 
-        seeds = ",".join(str(r.cfg.seed) for r in runs)
-        bar = tqdm(
-            total=cfg.epochs * cfg.steps_per_epoch * len(runs),
-            initial=start_epoch * cfg.steps_per_epoch * len(runs),
-            unit="step",
-            unit_scale=True,
-            desc=f"{cfg.algo} {cfg.env_id} s{seeds}",
-        )
-    fit_pool = ThreadPoolExecutor(max_workers=1) if cfg.pipeline_value_fit else None
-    t0 = time.perf_counter()
+    rollout: Any
+    stats: dict[str, Any]
+    before: dict[str, torch.Tensor]  # the policy that collected the epoch (before its update)
+    snapshot: tuple[dict, list[dict]]  # its random states (actions, env copies) at the epoch end
 
-    def rollouts(active: list[_Run]):
+
+class _GroupTraining:
+    """Epochs of a seed group (every run at the same epoch) in one env batch, until ``until``
+    or their end: a short loop (:meth:`run`), with the progress bar, the divergence guards,
+    the records and checkpoints, and the dropping of failed runs around it.
+
+    Within an epoch, each critic fit runs beside the policy steps and the next rollout when
+    ``pipeline_value_fit`` is set: those read only the actors, so the numbers are the ones of
+    running them in sequence.
+    """
+
+    def __init__(
+        self,
+        runs: list[_Run],
+        until: int | None,
+        progress_bar: bool,
+        stop_after_epochs: int | None,
+        batched_critic: bool,
+    ) -> None:
+        self.cfg = cfg = runs[0].cfg
+        self.start = runs[0].epoch
+        self.end = cfg.epochs if until is None else min(until, cfg.epochs)
+        self.stop_after_epochs = stop_after_epochs
+        self.batched_critic = batched_critic
+        self.active = list(runs)
+        self.envs: EnvBatch | None = _group_envs(runs)
+        self.bar = _progress_bar(runs, self.start) if progress_bar else None
+        self.fit_pool = ThreadPoolExecutor(max_workers=1) if cfg.pipeline_value_fit else None
+        self.pending: list | None = None  # the next epoch's rollouts, if already collected
+        self.t0 = time.perf_counter()
+
+    def run(self) -> bool:
+        """Train; True if it stopped early as ``stop_after_epochs`` asks (as if killed)."""
+        try:
+            for epoch in range(self.start, self.end):
+                self._epoch(epoch)
+                if not self.active:
+                    return False
+                if self._stop_here(epoch):
+                    return True
+            # Level with the others (or done): each run carries its copies' states on.
+            self._keep_env_states(range(len(self.active)))
+            return False
+        finally:
+            if self.bar is not None:
+                self.bar.close()
+            if self.fit_pool is not None:
+                self.fit_pool.shutdown(wait=True)
+            if self.envs is not None:
+                self.envs.close()
+
+    def _epoch(self, epoch: int) -> None:
+        started = time.perf_counter()
+        rolls = self.pending if self.pending is not None else self._rollouts()
+        self.pending = None
+        self._guard_environment(epoch, rolls)
+        ok = [k for k, r in enumerate(self.active) if r.failed is None]
+        results = self._update(epoch, ok, rolls)
+        now = time.perf_counter()
+        due = [
+            r
+            for k, res in results.items()
+            if self._record(r := self.active[k], epoch, res, now, started)
+        ]
+        _commit_checkpoints(due)
+        self._show(now - started)
+        self._drop_failed()
+
+    def _rollouts(self) -> list:
         return collect_rollouts(
-            [r.algorithm.actor for r in active],
-            envs,
-            cfg.steps_per_env,
-            [r.generator for r in active],
+            [r.algorithm.actor for r in self.active],
+            self.envs,
+            self.cfg.steps_per_env,
+            [r.generator for r in self.active],
         )
 
-    def fit(active: list[_Run], batches: list) -> list[dict[str, float]]:
-        if batched_critic:
+    def _fit(self, runs: list[_Run], batches: list) -> list[dict[str, float]]:
+        if self.batched_critic:
             from paper_repro.batched import fit_values
 
-            return fit_values([r.algorithm for r in active], batches)
-        return [r.algorithm.fit_value(b) for r, b in zip(active, batches, strict=True)]
+            return fit_values([r.algorithm for r in runs], batches)
+        return [r.algorithm.fit_value(b) for r, b in zip(runs, batches, strict=True)]
 
-    try:
-        active = list(runs)
-        pending = None  # the rollouts of the next epoch, if already collected
-        for epoch in range(start_epoch, end_epoch):
-            te = time.perf_counter()
-            rolls = pending if pending is not None else rollouts(active)
-            pending = None
-            for r, ro in zip(active, rolls, strict=True):
-                if not (np.isfinite(ro.rew).all() and np.isfinite(ro.obs).all()):
-                    r.failed = (
-                        f"epoch {epoch}: the environment returned NaN/inf rewards or observations; "
-                        f"training stopped. {_kept_state(r.out)}."
-                    )
-            ok = [k for k, r in enumerate(active) if r.failed is None]
-            # The policies that collected this epoch (copies), then its batches.
-            befores = {k: runfolder.policy_tensors(active[k].algorithm) for k in ok}
-            batches = {k: active[k].algorithm.prepare(rolls[k]) for k in ok}
-            # The critic fits need only these batches: they run beside the policy steps and the
-            # next rollout, which read only the actors (same numbers as running them in sequence).
-            fitting = ([active[k] for k in ok], [batches[k] for k in ok])
-            pending_fit = fit_pool.submit(fit, *fitting) if fit_pool and ok else None
-            stats = {k: active[k].algorithm.update_policy(rolls[k], batches[k]) for k in ok}
-            last = epoch == cfg.epochs - 1
-            # The random states at the end of this epoch, before the next rollout may start.
-            env_states = envs.rng_states()
-            per = cfg.num_envs
-            snapshots = {
-                k: (active[k].generator.bit_generator.state, env_states[k * per : (k + 1) * per])
-                for k in ok
-            }
-            if pending_fit is not None:
-                if epoch + 1 < end_epoch:
-                    pending = rollouts(active)
-                fits = dict(zip(ok, pending_fit.result(), strict=True))
-            else:
-                fits = dict(zip(ok, fit(*fitting), strict=True)) if ok else {}
-            now = time.perf_counter()
-            due = []
-            for k in ok:
-                r = active[k]
-                st = {**stats[k], **fits[k]}
-                try:
-                    _check_finite(st, r.algorithm, epoch, r.out)
-                except TrainingDiverged as err:
-                    r.failed = str(err)
-                    continue
-                if _finish_epoch(
-                    r, epoch, rolls[k], st, befores[k], snapshots[k], now, te, t0, last
-                ):
-                    due.append(r)
-            _commit_checkpoints(due)
-            if bar is not None:
-                bar.update(cfg.steps_per_epoch * len(active))
-                rets = [r.rows[-1]["ret_mean"] for r in active if r.failed is None and r.rows]
-                rets = [x for x in rets if x is not None]
-                bar.set_postfix(
-                    ret=f"{np.mean(rets):.1f}" if rets else "-",
-                    sps=f"{cfg.steps_per_epoch * len(active) / (now - te):.0f}",
+    def _guard_environment(self, epoch: int, rolls: list) -> None:
+        for r, ro in zip(self.active, rolls, strict=True):
+            if not (np.isfinite(ro.rew).all() and np.isfinite(ro.obs).all()):
+                r.failed = (
+                    f"epoch {epoch}: the environment returned NaN/inf rewards or observations; "
+                    f"training stopped. {_kept_state(r.out)}."
                 )
-            survivors = [k for k, r in enumerate(active) if r.failed is None]
-            if len(survivors) < len(active):
-                # Drop the failed runs: their copies leave the batch, the others keep their state.
-                keep_states = envs.rng_states()
-                for k in survivors:
-                    active[k].env_rng = keep_states[k * per : (k + 1) * per]
-                if pending is not None:
-                    pending = [pending[k] for k in survivors]
-                active = [active[k] for k in survivors]
-                envs.close()
-                envs = _group_envs(active) if active else None
-                if not active:
-                    return False
-            if (
-                stop_after_epochs is not None
-                and epoch + 1 - start_epoch >= stop_after_epochs
-                and not last
-            ):
-                return True
-        # Level with the others (or done): each run carries its copies' states to the next group.
-        states = envs.rng_states()
-        for k, r in enumerate(active):
-            r.env_rng = states[k * cfg.num_envs : (k + 1) * cfg.num_envs]
-        return False
-    finally:
-        if bar is not None:
-            bar.close()
-        if fit_pool is not None:
-            fit_pool.shutdown(wait=True)
-        if envs is not None:
-            envs.close()
+
+    def _update(self, epoch: int, ok: list[int], rolls: list) -> dict[int, _EpochResult]:
+        """The epoch's updates of the runs ``ok`` (indices into the active runs); the next
+        epoch's rollouts are collected meanwhile when the critic fits run beside."""
+        active = self.active
+        befores = {k: runfolder.policy_tensors(active[k].algorithm) for k in ok}
+        batches = {k: active[k].algorithm.prepare(rolls[k]) for k in ok}
+        fitting = ([active[k] for k in ok], [batches[k] for k in ok])
+        pending_fit = self.fit_pool.submit(self._fit, *fitting) if self.fit_pool and ok else None
+        stats = {k: active[k].algorithm.update_policy(rolls[k], batches[k]) for k in ok}
+        # The random states at the end of this epoch, before the next rollout may start.
+        env_states = self.envs.rng_states()
+        per = self.cfg.num_envs
+        snapshots = {
+            k: (active[k].generator.bit_generator.state, env_states[k * per : (k + 1) * per])
+            for k in ok
+        }
+        if pending_fit is not None:
+            if epoch + 1 < self.end:
+                self.pending = self._rollouts()
+            fits = dict(zip(ok, pending_fit.result(), strict=True))
+        else:
+            fits = dict(zip(ok, self._fit(*fitting), strict=True)) if ok else {}
+        return {
+            k: _EpochResult(rolls[k], {**stats[k], **fits[k]}, befores[k], snapshots[k]) for k in ok
+        }
+
+    def _record(self, r: _Run, epoch: int, res: _EpochResult, now: float, started: float) -> bool:
+        """Stop a run whose numbers diverged, or record its epoch; whether it wrote a
+        checkpoint (phase one)."""
+        try:
+            _check_finite(res.stats, r.algorithm, epoch, r.out)
+        except TrainingDiverged as err:
+            r.failed = str(err)
+            return False
+        return _finish_epoch(r, epoch, res, now - self.t0, now - started)
+
+    def _show(self, seconds: float) -> None:
+        if self.bar is None:
+            return
+        steps = self.cfg.steps_per_epoch * len(self.active)
+        self.bar.update(steps)
+        rets = [r.rows[-1]["ret_mean"] for r in self.active if r.failed is None and r.rows]
+        rets = [x for x in rets if x is not None]
+        self.bar.set_postfix(
+            ret=f"{np.mean(rets):.1f}" if rets else "-", sps=f"{steps / seconds:.0f}"
+        )
+
+    def _keep_env_states(self, indices: Iterable[int]) -> None:
+        states, per = self.envs.rng_states(), self.cfg.num_envs
+        for k in indices:
+            self.active[k].env_rng = states[k * per : (k + 1) * per]
+
+    def _drop_failed(self) -> None:
+        """Failed runs leave the batch with their copies; the others keep their states."""
+        survivors = [k for k, r in enumerate(self.active) if r.failed is None]
+        if len(survivors) == len(self.active):
+            return
+        self._keep_env_states(survivors)
+        if self.pending is not None:
+            self.pending = [self.pending[k] for k in survivors]
+        self.active = [self.active[k] for k in survivors]
+        self.envs.close()
+        self.envs = _group_envs(self.active) if self.active else None
+
+    def _stop_here(self, epoch: int) -> bool:
+        last = epoch == self.cfg.epochs - 1
+        n = self.stop_after_epochs
+        return n is not None and epoch + 1 - self.start >= n and not last
 
 
-def _finish_epoch(
-    r: _Run,
-    epoch: int,
-    rollout,
-    stats: dict,
-    before: dict[str, torch.Tensor],
-    snapshot: tuple[dict, list[dict]],
-    now: float,
-    te: float,
-    t0: float,
-    last: bool,
-) -> None:
-    """A run's epoch row, best policy, progress file and (phase one of) its checkpoint, and at
-    the end its final policy and done.json. Returns whether it wrote a checkpoint."""
-    cfg = r.cfg
-    row = _epoch_row(epoch, (epoch + 1) * cfg.steps_per_epoch, rollout, stats, r.alpha)
-    row.update(
-        time=r.elapsed_before + now - t0, epoch_time=now - te, sps=cfg.steps_per_epoch / (now - te)
+def _progress_bar(runs: list[_Run], start_epoch: int) -> Any:
+    from tqdm.auto import tqdm
+
+    cfg = runs[0].cfg
+    return tqdm(
+        total=cfg.epochs * cfg.steps_per_epoch * len(runs),
+        initial=start_epoch * cfg.steps_per_epoch * len(runs),
+        unit="step",
+        unit_scale=True,
+        desc=f"{cfg.algo} {cfg.env_id} s{','.join(str(r.cfg.seed) for r in runs)}",
     )
+
+
+def _finish_epoch(r: _Run, epoch: int, res: _EpochResult, clock: float, seconds: float) -> bool:
+    """A run's epoch row, best policy, progress file and (phase one of) its checkpoint, and at
+    the end its final policy and done.json. ``clock``: seconds since this call started training,
+    ``seconds``: the epoch's. Returns whether it wrote a checkpoint."""
+    cfg = r.cfg
+    last = epoch == cfg.epochs - 1
+    row = _epoch_row(epoch, (epoch + 1) * cfg.steps_per_epoch, res.rollout, res.stats, r.alpha)
+    row.update(time=r.elapsed_before + clock, epoch_time=seconds, sps=cfg.steps_per_epoch / seconds)
     r.rows.append(row)
     r.epoch = epoch + 1
     if row["ret_mean"] is not None and row["ret_mean"] > r.best_ret:
         r.best_ret = row["ret_mean"]
-        runfolder.save_policy(
-            r.out / runfolder.POLICY_BEST, before, cfg, {"epoch": epoch, "ret_mean": r.best_ret}
-        )
+        info = {"epoch": epoch, "ret_mean": r.best_ret}
+        runfolder.save_policy(r.out / runfolder.POLICY_BEST, res.before, cfg, info)
     runfolder.write_progress(r.out / runfolder.PROGRESS, r.rows)
     if r.tensorboard is not None:
         r.tensorboard.log(row)
     checkpoint = (epoch + 1) % cfg.checkpoint_every == 0 or last
     if checkpoint:  # phase one; _commit_checkpoints renames it once every run has written its own
         runfolder.save_checkpoint(
-            r.out,
-            r.algorithm,
-            snapshot,
-            epoch + 1,
-            r.best_ret,
-            row["time"],
+            r.out, r.algorithm, res.snapshot, epoch + 1, r.best_ret, row["time"],
             runfolder.NEXT_CHECKPOINT,
-        )
+        )  # fmt: skip
     if last:
         _write_final(r)
     return checkpoint

@@ -95,7 +95,6 @@ LONG_FUNCTIONS = {
     "sweep.py:_run_sweep": 312,
     "theory/lower_bound.py:check_theorem4": 173,
     "theory/observation.py:check_theorem2": 163,
-    "train.py:_train_group": 133,
     "theory/gradients.py:check_lagrangian_gradients": 108,
     "profiles.py:parse_profile": 103,
     "theory/cvar_dual.py:check_cvar_lp": 101,
