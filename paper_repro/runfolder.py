@@ -239,6 +239,8 @@ def _parse_progress(path: str | Path) -> tuple[list[dict[str, Any]], str | None]
         text = Path(path).read_text()
     except UnicodeDecodeError:
         return [], "not a text file"
+    if not text:
+        return [], "empty"
     lines = text.split("\n")  # csv writes "\r\n": a complete file ends with an empty piece
     complete = lines[-1] == ""
     lines = [line.removesuffix("\r") for line in lines]

@@ -824,86 +824,203 @@ def _run_sweep(
     seeds_per_process: int | None = None,
     tensorboard: bool = False,
 ) -> SweepResult:
-    all_jobs = prof.jobs()
-    reference_jobs = prof.reference_jobs()
-    fingerprint = prof.eval_fingerprint()
-    needs_eval = bool(prof.evaluations) or prof.risk is not None
-    manifest_path = results / runfolder.MANIFEST
+    state = _Sweep(prof, results, progress, log, stop_after_epochs, tensorboard)
+    state.group_size = seeds_per_process or prof.seeds_per_process
+    state.start(executor)
+    state.schedule(executor, jobs, address)
+    return state.finish()
 
-    # Timings of stages run by earlier sweeps stay in the manifest while their output does; a
-    # manifest that was lost or rebuilt elsewhere gets them back from the sweep log.
-    try:
-        earlier = {e["id"]: e for e in read_json(manifest_path).get("jobs", [])}
-    except (OSError, ValueError, KeyError, TypeError):
-        earlier = {}
-    logged = _timings_from_log(results)
-    entries: dict[str, dict[str, Any]] = {}
-    for j in all_jobs + reference_jobs:
-        run_dir = j.run_dir(results)
-        entries[j.key] = {
-            "id": j.key,
-            "algo": j.algo,
-            **({"variant": j.name} if j.name else {}),
-            **({"reference": True} if j.reference else {}),
-            "env_id": j.env_id,
-            "seed": j.seed,
-            "run_dir": portable_path(run_dir, results),
-            "state": _state_on_disk(run_dir, fingerprint, needs_eval),
-            "error": None,
+
+class _Sweep:
+    """One sweep of a profile: the manifest's entries and the queues of tasks (the state), the
+    stages that fill them (:meth:`start`, :meth:`schedule`, :meth:`finish`), and the bookkeeping
+    every stage shares (the manifest, the untracked log, the merged tables, the progress bar).
+
+    Only stable facts go into the (tracked) manifest; the rest goes to the untracked log.
+    """
+
+    def __init__(
+        self,
+        prof: Profile,
+        results: Path,
+        progress: bool,
+        log: Callable[[str], None] | None,
+        stop_after_epochs: int | None,
+        tensorboard: bool,
+    ) -> None:
+        self.prof, self.results = prof, results
+        self.own_jobs, self.reference_jobs = prof.jobs(), prof.reference_jobs()
+        self.by_key = {j.key: j for j in self.own_jobs + self.reference_jobs}
+        self.fingerprint = prof.eval_fingerprint()
+        self.needs_eval = bool(prof.evaluations) or prof.risk is not None
+        self.manifest_path = results / runfolder.MANIFEST
+        self.log_path = results / LOG_NAME
+        self.stop_after_epochs, self.tensorboard = stop_after_epochs, tensorboard
+        self.group_size = prof.seeds_per_process
+        self.progress, self.log = progress, log
+        self.say = log or (print if progress else (lambda s: None))
+        self.bar: Any = None
+        self.entries = self._entries_on_disk()
+        self.states = {k: e["state"] for k, e in self.entries.items()}
+        self.ran: dict[str, list[str]] = {k: [] for k in self.entries}  # stages run, per job
+        self.manifest: dict[str, Any] = {
+            "profile": prof.name,
+            "profile_path": portable_path(prof.path, results),
+            "eval_fingerprint": self.fingerprint,
+            "counts": {},
+            "jobs": list(self.entries.values()),
         }
-        if j.reference:
-            _check_reference(entries[j.key], j, run_dir, prof)
-            continue
-        state = entries[j.key]["state"]
-        before = {**logged.get(j.key, {}), **earlier.get(j.key, {})}
-        for k in _KEPT_TIMINGS.get(state, ()):
-            if k in before:
-                entries[j.key][k] = before[k]
-        if state in _KEPT_TIMINGS and (clock := _training_clock(run_dir)) is not None:
-            entries[j.key]["train_seconds"] = clock  # not a sitting's time, all of them
-    states = {k: e["state"] for k, e in entries.items()}
-    ran: dict[str, list[str]] = {k: [] for k in entries}  # stages this sweep ran, per job
-    # Only stable facts go into the (tracked) manifest; the rest goes to the untracked log.
-    manifest: dict[str, Any] = {
-        "profile": prof.name,
-        "profile_path": portable_path(prof.path, results),
-        "eval_fingerprint": fingerprint,
-        "counts": {},
-        "jobs": list(entries.values()),
-    }
-    log_path = results / LOG_NAME
+        self.train_queue: deque[str] = deque()
+        self.eval_queue: deque[str] = deque()
 
-    def log_event(event: str, **fields: Any) -> None:
+    # -- the state --------------------------------------------------------------------------
+    def _entries_on_disk(self) -> dict[str, dict[str, Any]]:
+        """Every job's entry, its state read from its run folder. Timings of stages run by
+        earlier sweeps stay while their output does; a manifest that was lost or rebuilt
+        elsewhere gets them back from the sweep log."""
+        try:
+            earlier = {e["id"]: e for e in read_json(self.manifest_path).get("jobs", [])}
+        except (OSError, ValueError, KeyError, TypeError):
+            earlier = {}
+        logged = _timings_from_log(self.results)
+        entries: dict[str, dict[str, Any]] = {}
+        for j in self.own_jobs + self.reference_jobs:
+            run_dir = j.run_dir(self.results)
+            e = entries[j.key] = {
+                "id": j.key,
+                "algo": j.algo,
+                **({"variant": j.name} if j.name else {}),
+                **({"reference": True} if j.reference else {}),
+                "env_id": j.env_id,
+                "seed": j.seed,
+                "run_dir": portable_path(run_dir, self.results),
+                "state": _state_on_disk(run_dir, self.fingerprint, self.needs_eval),
+                "error": None,
+            }
+            if j.reference:
+                _check_reference(e, j, run_dir, self.prof)
+                continue
+            before = {**logged.get(j.key, {}), **earlier.get(j.key, {})}
+            for k in _KEPT_TIMINGS.get(e["state"], ()):
+                if k in before:
+                    e[k] = before[k]
+            if e["state"] in _KEPT_TIMINGS and (clock := _training_clock(run_dir)) is not None:
+                e["train_seconds"] = clock  # not a sitting's time, all of them
+        return entries
+
+    def log_event(self, event: str, **fields: Any) -> None:
         line = {"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "event": event, **fields}
-        with open(log_path, "a") as fh:
+        with open(self.log_path, "a") as fh:
             fh.write(json.dumps(line, sort_keys=True, default=str) + "\n")
 
-    def save_manifest() -> None:
-        for k, e in entries.items():
-            states[k] = e["state"]
-        manifest["counts"] = {s: sum(e["state"] == s for e in entries.values()) for s in STATES}
-        write_json_atomic(manifest_path, manifest)  # untouched when nothing changed
+    def save_manifest(self) -> None:
+        for k, e in self.entries.items():
+            self.states[k] = e["state"]
+        entries = self.entries.values()
+        self.manifest["counts"] = {s: sum(e["state"] == s for e in entries) for s in STATES}
+        write_json_atomic(self.manifest_path, self.manifest)  # untouched when nothing changed
 
-    by_key = {j.key: j for j in all_jobs + reference_jobs}
+    def merge(self) -> None:
+        """The merged tables; a job whose per-run tables are cut or malformed is left out of
+        them and evaluated again (a referenced job, only read here, fails instead)."""
+        jobs = self.own_jobs + self.reference_jobs
+        for key, why in _merge_tables(self.results, self.prof, jobs, self.states).items():
+            e = self.entries[key]
+            if e.get("reference") or "eval" in self.ran.get(key, []):
+                e["state"], e["error"] = "failed", why
+            else:
+                e["state"], e["error"] = "trained", why
+                self.eval_queue.append(key)
+            self.states[key] = e["state"]
+            self.log_event("corrupt", id=key, error=why)
+            self.say(f"{key}: {why}")
 
-    def _record_stage(e: dict[str, Any], key: str, stage: str, out: dict[str, Any]) -> None:
-        # An eval stage that reused tables made earlier adds its time to theirs: the job's
-        # eval_seconds stays what all of its tables cost.
-        # A training's time is its run's clock over all sittings, where the run has one.
-        before = e.get("eval_seconds", 0.0) if stage == "eval" and out.get("reused") else 0.0
-        clock = out.get("train_seconds") if stage == "train" else None
-        e[f"{stage}_seconds"] = clock if clock is not None else round(before + out["seconds"], 2)
-        e["error"] = None
-        log_event(
-            stage,
-            id=key,
-            seconds=round(out["seconds"], 2),
-            seconds_total=e[f"{stage}_seconds"],
-            **{k: out[k] for k in ("epochs", "resumed", "state", "reused") if k in out},
+    # -- stage 1: what is to do --------------------------------------------------------------
+    def start(self, executor: str) -> None:
+        # Killed writes of an earlier sweep process (run folders are cleaned by their writers).
+        for folder in (self.results, self.results / runfolder.EVAL_DIR):
+            remove_stale_tmp(folder)
+        self.train_queue = deque(k for k, e in self.entries.items() if e["state"] == "pending")
+        self.eval_queue = deque(k for k, e in self.entries.items() if e["state"] == "trained")
+        self.merge()
+        n_train, n_eval = len(self.train_queue), len(self.eval_queue)
+        self.save_manifest()
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            n_tasks = 2 * n_train + n_eval if self.needs_eval else n_train
+            self.bar = tqdm(total=n_tasks, unit="task", desc=f"sweep {self.prof.name}")
+        self.say = self.log or (self.bar.write if self.bar is not None else (lambda s: None))
+        n_jobs = len(self.own_jobs)
+        skipped = n_jobs - n_train - n_eval
+        self.log_event("start", profile=self.prof.name, executor=executor, jobs=n_jobs,
+                       complete=skipped, to_train=n_train, to_evaluate=n_eval)  # fmt: skip
+        self.say(
+            f"sweep {self.prof.name}: {n_jobs} jobs, {skipped} complete, {n_train} to "
+            f"train, {n_eval} to evaluate; results in {self.results}"
         )
 
-    def task_for(group: list[Job], stage: str) -> dict[str, Any]:
-        job = group[0]
+    # -- stage 2: the tasks, as workers free up -----------------------------------------------
+    def schedule(self, executor: str, jobs: int | None, address: str | None) -> None:
+        ex: _LocalExecutor | _RayExecutor | None = None
+        running: dict[cf.Future, tuple[list[str], str]] = {}
+        try:
+            if self.train_queue or self.eval_queue:
+                if executor == "ray":
+                    ex = _RayExecutor(address, jobs)
+                else:
+                    ex = _LocalExecutor(jobs or _cores(), self.results / WORKERS_LOCK)
+            while self.train_queue or self.eval_queue or running:
+                while ex is not None and len(running) < ex.workers and self._queued():
+                    keys, stage = self._next_task()
+                    task = self._task_for([self.by_key[k] for k in keys], stage)
+                    running[ex.submit(task)] = (keys, stage)
+                finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+                broken = False
+                for fut in finished:
+                    keys, stage = running.pop(fut)
+                    broken |= self._collect(fut, keys, stage)
+                self._after_tasks(ex if broken else None)
+        except BaseException:
+            # Interrupted (Ctrl-C, SIGTERM) or a bug in the sweep itself: stop the workers and
+            # record where things stand; the next sweep resumes from the checkpoints.
+            if ex is not None:
+                ex.abort()
+                ex = None
+            self.save_manifest()
+            self.log_event("interrupted")
+            self.say(
+                f"sweep {self.prof.name}: interrupted; run it again to resume "
+                f"(manifest {self.manifest_path})"
+            )
+            raise
+        finally:
+            if self.bar is not None:
+                self.bar.close()
+            if ex is not None:
+                ex.close()
+
+    def _queued(self) -> bool:
+        return bool(self.eval_queue or self.train_queue)
+
+    def _next_task(self) -> tuple[list[str], str]:
+        """Evaluations first (finished jobs reach the merged tables early), then the next
+        pending job with up to group_size - 1 more of the same (label, env, config), in
+        profile order: they train as one seed group."""
+        if self.eval_queue:
+            return [self.eval_queue.popleft()], "eval"
+        first = self.train_queue.popleft()
+        group, sig = [first], _group_signature(self.by_key[first])
+        for k in list(self.train_queue):
+            if len(group) >= self.group_size:
+                break
+            if _group_signature(self.by_key[k]) == sig:
+                self.train_queue.remove(k)
+                group.append(k)
+        return group, "train"
+
+    def _task_for(self, group: list[Job], stage: str) -> dict[str, Any]:
+        job, results = group[0], self.results
         t = {
             "stage": stage,
             "algo": job.algo,
@@ -920,207 +1037,128 @@ def _run_sweep(
                 ],
                 total_steps=job.total_steps,
                 overrides=job.overrides,
-                stop_after_epochs=stop_after_epochs,
-                batched_critic=prof.batched_critic,
-                tensorboard=tensorboard,
+                stop_after_epochs=self.stop_after_epochs,
+                batched_critic=self.prof.batched_critic,
+                tensorboard=self.tensorboard,
             )
         else:
-            t.update(files=_eval_files(prof, job), fingerprint=fingerprint)
+            t.update(files=_eval_files(self.prof, job), fingerprint=self.fingerprint)
         return t
 
-    group_size = seeds_per_process or prof.seeds_per_process
-
-    def next_train_group() -> list[str]:
-        """The next pending job and up to group_size - 1 more of the same (label, env, config),
-        in profile order: they train as one seed group."""
-        first = train_queue.popleft()
-        group = [first]
-        sig = _group_signature(by_key[first])
-        for k in list(train_queue):
-            if len(group) >= group_size:
-                break
-            if _group_signature(by_key[k]) == sig:
-                train_queue.remove(k)
-                group.append(k)
-        return group
-
-    # Killed writes of an earlier sweep process (run folders are cleaned by their own writers).
-    for folder in (results, results / "eval"):
-        remove_stale_tmp(folder)
-
-    def merge() -> None:
-        """The merged tables; a job whose per-run tables are cut or malformed is left out of
-        them and evaluated again (a referenced job, only read here, fails instead)."""
-        for key, why in _merge_tables(results, prof, all_jobs + reference_jobs, states).items():
-            e = entries[key]
-            if e.get("reference") or "eval" in ran.get(key, []):
-                e["state"], e["error"] = "failed", why
+    def _collect(self, fut: cf.Future, keys: list[str], stage: str) -> bool:
+        """Record a finished task's outcome for each of its jobs; whether its worker died."""
+        try:
+            result, error = fut.result(), None
+        except Exception as err:  # recorded; the other jobs go on
+            result, error = None, err
+        if error is None and stage == "train":
+            per_key = result["members"]
+        else:
+            per_key = {k: (result if error is None else None) for k in keys}
+        for key in keys:
+            out = per_key[key]
+            self.ran[key].append(stage)
+            if error is not None or out.get("failed"):
+                self._failed(key, stage, error, out)
             else:
-                e["state"], e["error"] = "trained", why
-                eval_queue.append(key)
-            states[key] = e["state"]
-            log_event("corrupt", id=key, error=why)
-            say(f"{key}: {why}")
+                # A group's wall time is shared by its runs.
+                out = {**out, "seconds": result["seconds"] / len(keys)}
+                self._record_stage(key, stage, out)
+                if stage == "train":
+                    self._trained(key, out, len(keys), result["seconds"])
+                else:
+                    self._evaluated(key, out)
+                if self.bar is not None:
+                    self.bar.update(1)
+        return isinstance(error, BrokenProcessPool)
 
-    say = log or (print if progress else (lambda s: None))
-    train_queue = deque(k for k in entries if entries[k]["state"] == "pending")
-    eval_queue = deque(k for k in entries if entries[k]["state"] == "trained")
-    merge()
-    n_tasks = 2 * len(train_queue) + len(eval_queue) if needs_eval else len(train_queue)
-    save_manifest()
+    def _failed(self, key: str, stage: str, error: BaseException | None, out: Any) -> None:
+        e = self.entries[key]
+        e["state"] = "failed"
+        e["error"] = _error_text(error) if error is not None else out["failed"]
+        trace = "" if error is None else "".join(traceback.format_exception(error))[-4000:]
+        self.log_event("failed", id=key, stage=stage, error=e["error"], traceback=trace)
+        self.say(f"FAILED {stage} {key}: {e['error']}")
+        if self.bar is not None:
+            self.bar.update(2 if stage == "train" and self.needs_eval else 1)
 
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    def _record_stage(self, key: str, stage: str, out: dict[str, Any]) -> None:
+        # An eval stage that reused tables made earlier adds its time to theirs: the job's
+        # eval_seconds stays what all of its tables cost.
+        # A training's time is its run's clock over all sittings, where the run has one.
+        e = self.entries[key]
+        before = e.get("eval_seconds", 0.0) if stage == "eval" and out.get("reused") else 0.0
+        clock = out.get("train_seconds") if stage == "train" else None
+        e[f"{stage}_seconds"] = clock if clock is not None else round(before + out["seconds"], 2)
+        e["error"] = None
+        self.log_event(
+            stage,
+            id=key,
+            seconds=round(out["seconds"], 2),
+            seconds_total=e[f"{stage}_seconds"],
+            **{k: out[k] for k in ("epochs", "resumed", "state", "reused") if k in out},
+        )
 
-        bar = tqdm(total=n_tasks, unit="task", desc=f"sweep {prof.name}")
-    say = log or (bar.write if bar is not None else (lambda s: None))
-    skipped = len(all_jobs) - len(train_queue) - len(eval_queue)
-    log_event(
-        "start",
-        profile=prof.name,
-        executor=executor,
-        jobs=len(all_jobs),
-        complete=skipped,
-        to_train=len(train_queue),
-        to_evaluate=len(eval_queue),
-    )
-    say(
-        f"sweep {prof.name}: {len(all_jobs)} jobs, {skipped} complete, {len(train_queue)} to "
-        f"train, {len(eval_queue)} to evaluate; results in {results}"
-    )
-
-    ex: _LocalExecutor | _RayExecutor | None = None
-    running: dict[cf.Future, tuple[str, str]] = {}
-    try:
-        if train_queue or eval_queue:
-            if executor == "ray":
-                ex = _RayExecutor(address, jobs)
+    def _trained(self, key: str, out: dict[str, Any], group: int, group_seconds: float) -> None:
+        e = self.entries[key]
+        e["state"] = out["state"]
+        verb = "resumed and trained" if out["resumed"] else "trained"
+        if out.get("finished_from_checkpoint"):
+            verb = "finished from its last checkpoint (killed while saving)"
+        if out["state"] == "pending":
+            verb = f"stopped after {out['epochs']} epochs"
+        share = f" (its share of a {group}-seed group's {group_seconds:.0f} s)" if group > 1 else ""
+        self.say(f"{verb} {key} in {out['seconds']:.1f} s{share}")
+        if out["state"] == "trained":
+            if self.needs_eval:
+                self.eval_queue.append(key)
             else:
-                ex = _LocalExecutor(jobs or _cores(), results / WORKERS_LOCK)
-        while train_queue or eval_queue or running:
-            # Evaluations first: finished jobs reach the merged tables early.
-            while ex is not None and len(running) < ex.workers and (eval_queue or train_queue):
-                keys, stage = (
-                    ([eval_queue.popleft()], "eval")
-                    if eval_queue
-                    else (next_train_group(), "train")
-                )
-                task = task_for([by_key[k] for k in keys], stage)
-                running[ex.submit(task)] = (keys, stage)
-            finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
-            broken = False
-            for fut in finished:
-                keys, stage = running.pop(fut)
-                try:
-                    result = fut.result()
-                    error = None
-                except Exception as err:  # recorded; the other jobs go on
-                    broken |= isinstance(err, BrokenProcessPool)
-                    error = err
-                per_key = (
-                    result["members"]
-                    if error is None and stage == "train"
-                    else {k: (result if error is None else None) for k in keys}
-                )
-                for key in keys:
-                    out = per_key[key]
-                    e = entries[key]
-                    ran[key].append(stage)
-                    if error is not None or out.get("failed"):
-                        e["state"] = "failed"
-                        e["error"] = _error_text(error) if error is not None else out["failed"]
-                        log_event(
-                            "failed",
-                            id=key,
-                            stage=stage,
-                            error=e["error"],
-                            traceback=""
-                            if error is None
-                            else "".join(traceback.format_exception(error))[-4000:],
-                        )
-                        say(f"FAILED {stage} {key}: {e['error']}")
-                        if bar is not None:
-                            bar.update(2 if stage == "train" and needs_eval else 1)
-                        continue
-                    # A group's wall time is shared by its runs.
-                    out = {**out, "seconds": result["seconds"] / len(keys)}
-                    _record_stage(e, key, stage, out)
-                    if stage == "train":
-                        e["state"] = out["state"]
-                        verb = "resumed and trained" if out["resumed"] else "trained"
-                        if out.get("finished_from_checkpoint"):
-                            verb = "finished from its last checkpoint (killed while saving)"
-                        if out["state"] == "pending":
-                            verb = f"stopped after {out['epochs']} epochs"
-                        share = (
-                            f" (its share of a {len(keys)}-seed group's {result['seconds']:.0f} s)"
-                            if len(keys) > 1
-                            else ""
-                        )
-                        say(f"{verb} {key} in {out['seconds']:.1f} s{share}")
-                        if out["state"] == "trained":
-                            if needs_eval:
-                                eval_queue.append(key)
-                            else:
-                                e["state"] = "evaluated"
-                        elif bar is not None and needs_eval:
-                            bar.update(1)  # its eval task will not run
-                    else:
-                        e["state"] = "evaluated"
-                        note = "; ".join(out.get("rebuilt") or [])
-                        say(
-                            f"evaluated {key} in {out['seconds']:.1f} s"
-                            + (f" (a corrupt cache was started again: {note})" if note else "")
-                        )
-                    if bar is not None:
-                        bar.update(1)
-            save_manifest()
-            if bar is not None:
-                c = manifest["counts"]
-                bar.set_postfix_str(f"{c['evaluated']} done, {c['failed']} failed", refresh=False)
-            if broken and ex is not None:
-                # The pool is unusable; its other running tasks fail the same way (reported on
-                # the next wait). New tasks go to a fresh pool.
-                ex.worker_died()
-            merge()
-            save_manifest()
-    except BaseException:
-        # Interrupted (Ctrl-C, SIGTERM) or a bug in the sweep itself: stop the workers and
-        # record where things stand; the next sweep resumes from the checkpoints.
-        if ex is not None:
-            ex.abort()
-            ex = None
-        save_manifest()
-        log_event("interrupted")
-        say(f"sweep {prof.name}: interrupted; run it again to resume (manifest {manifest_path})")
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-        if ex is not None:
-            ex.close()
+                e["state"] = "evaluated"
+        elif self.bar is not None and self.needs_eval:
+            self.bar.update(1)  # its eval task will not run
 
-    merge()
-    for key, e in entries.items():  # the summary counts only runs whose files are sound
-        if e["state"] == "evaluated" and not by_key[key].reference:
-            problem = _damaged_run(results / e["run_dir"])
-            if problem:
-                e["state"], e["error"] = "failed", problem
-                log_event("failed", id=key, stage="check", error=problem)
-                say(f"FAILED check {key}: {problem}")
-    save_manifest()
-    failed = [k for k, e in entries.items() if e["state"] == "failed"]
-    incomplete = {
-        k: _incomplete_reason(e, by_key[k], results)
-        for k, e in entries.items()
-        if e["state"] in ("pending", "trained")
-    }
-    counts = manifest["counts"]
-    log_event("finished", counts=counts, incomplete=sorted(incomplete))
-    say(
-        f"sweep {prof.name}: "
-        + ", ".join(f"{counts[s]} {s}" for s in STATES if counts[s])
-        + f"; manifest {manifest_path}"
-    )
-    return SweepResult(results, manifest, failed, ran, incomplete)
+    def _evaluated(self, key: str, out: dict[str, Any]) -> None:
+        self.entries[key]["state"] = "evaluated"
+        note = "; ".join(out.get("rebuilt") or [])
+        self.say(
+            f"evaluated {key} in {out['seconds']:.1f} s"
+            + (f" (a corrupt cache was started again: {note})" if note else "")
+        )
+
+    def _after_tasks(self, broken: _LocalExecutor | _RayExecutor | None) -> None:
+        self.save_manifest()
+        if self.bar is not None:
+            c = self.manifest["counts"]
+            self.bar.set_postfix_str(f"{c['evaluated']} done, {c['failed']} failed", refresh=False)
+        if broken is not None:
+            # The pool is unusable; its other running tasks fail the same way (reported on
+            # the next wait). New tasks go to a fresh pool.
+            broken.worker_died()
+        self.merge()
+        self.save_manifest()
+
+    # -- stage 3: the merged tables, the check of every evaluated run, the summary -----------------
+    def finish(self) -> SweepResult:
+        self.merge()
+        for key, e in self.entries.items():  # the summary counts only runs whose files are sound
+            if e["state"] == "evaluated" and not self.by_key[key].reference:
+                problem = _damaged_run(self.results / e["run_dir"])
+                if problem:
+                    e["state"], e["error"] = "failed", problem
+                    self.log_event("failed", id=key, stage="check", error=problem)
+                    self.say(f"FAILED check {key}: {problem}")
+        self.save_manifest()
+        failed = [k for k, e in self.entries.items() if e["state"] == "failed"]
+        incomplete = {
+            k: _incomplete_reason(e, self.by_key[k], self.results)
+            for k, e in self.entries.items()
+            if e["state"] in ("pending", "trained")
+        }
+        counts = self.manifest["counts"]
+        self.log_event("finished", counts=counts, incomplete=sorted(incomplete))
+        self.say(
+            f"sweep {self.prof.name}: "
+            + ", ".join(f"{counts[s]} {s}" for s in STATES if counts[s])
+            + f"; manifest {self.manifest_path}"
+        )
+        return SweepResult(self.results, self.manifest, failed, self.ran, incomplete)

@@ -92,7 +92,6 @@ def test_the_longest_first_list_names_tests_that_exist():
 #: split below the limit must leave this list (so it cannot grow back unseen).
 MAX_FUNCTION_LINES = 80
 LONG_FUNCTIONS = {
-    "sweep.py:_run_sweep": 312,
     "theory/lower_bound.py:check_theorem4": 173,
     "theory/observation.py:check_theorem2": 163,
     "theory/gradients.py:check_lagrangian_gradients": 108,
