@@ -62,3 +62,42 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert (claims.loc[claims["family"] == "S1", "n_target"] == 6).all()
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"paper_rest.{ext}").stat().st_size > 0
+
+
+def test_the_five_task_table_joins_each_task_from_its_study_beside_the_paper_and_lite():
+    """Hopper from one study and Ant from another, lite with one run of a cell: each cell is
+    the mean, sample std and count of exactly its runs; a task without runs is empty; the
+    paper's row is its Table 1 entry for that task."""
+    import numpy as np
+
+    from paper_repro.analysis.tables import PAPER_TABLE1, five_task_table1
+
+    rng = np.random.default_rng(3)
+    frames = []
+    for env_id, n in (("Hopper-v5", 10), ("Ant-v5", 7)):  # two studies, concatenated
+        for algo in ("ppo", "cppo-code"):
+            frames.append(pd.DataFrame({
+                "algo": algo, "env_id": env_id, "seed": range(n),
+                "best_ret_mean": rng.normal(2000, 300, n), "final_ret": rng.normal(1500, 300, n),
+            }))  # fmt: skip
+    study = pd.concat(frames, ignore_index=True)
+    lite = pd.DataFrame({"algo": ["ppo"], "env_id": ["Ant-v5"], "seed": [0],
+                         "best_ret_mean": [1234.4], "final_ret": [1000.0]})  # fmt: skip
+    envs = ["Ant-v5", "Swimmer-v5", "Hopper-v5"]
+    table = five_task_table1(study, lite, envs).set_index(["algo", "source"])
+    assert list(table.columns) == ["what", *envs]
+    assert len(table) == 8  # two cells x (paper, lite, best, final)
+    for algo in ("ppo", "cppo-code"):
+        for env_id, n in (("Hopper-v5", 10), ("Ant-v5", 7)):
+            runs = study[(study["algo"] == algo) & (study["env_id"] == env_id)]
+            for source, column in (("best", "best_ret_mean"), ("final", "final_ret")):
+                v = runs[column].to_numpy()
+                want = f"{v.mean():.0f} ± {np.std(v, ddof=1):.0f} ({n})"
+                assert table.loc[(algo, source), env_id] == want
+        assert table.loc[(algo, "best"), "Swimmer-v5"] == ""  # no runs there yet
+        paper_row = {"ppo": "ppo", "cppo-code": "cppo"}[algo]
+        m, sd = PAPER_TABLE1[paper_row]["Hopper"]
+        assert table.loc[(algo, "paper"), "Hopper-v5"] == f"{m:.0f} ± {sd:.0f} (10)"
+    assert table.loc[("ppo", "paper"), "Hopper-v5"] == "2726 ± 886 (10)"  # the paper's Table 1
+    assert table.loc[("ppo", "lite"), "Ant-v5"] == "1234 (1)"  # one run: no std
+    assert table.loc[("cppo-code", "lite"), "Ant-v5"] == ""

@@ -847,6 +847,24 @@ PAPER_BUDGET_CELLS: tuple[tuple[str, str, str | None], ...] = (
 PAPER_BUDGET_COLUMNS = ["algo", "what", "paper", "lite_best", "best", "final"]
 
 
+def _mean_std_cell(df: pd.DataFrame, algo: str, env_id: str, value: str) -> str:
+    """``"mean ± std (n)"`` of ``value`` over the runs of ``algo`` on ``env_id`` ("" if none,
+    no std for one run)."""
+    if df.empty or value not in df:
+        return ""
+    sel = (df["algo"] == algo) & (df["env_id"] == env_id)
+    v = pd.to_numeric(df.loc[sel, value], "coerce").dropna()
+    if v.empty:
+        return ""
+    sd = f" ± {v.std(ddof=1):.0f}" if len(v) > 1 else ""
+    return f"{v.mean():.0f}{sd} ({len(v)})"
+
+
+def _paper_cell(paper_row: str | None, env_id: str) -> str:
+    m, sd = PAPER_TABLE1.get(paper_row or "", {}).get(env_family(env_id), (None, None))
+    return "" if m is None else f"{m:.0f} ± {sd:.0f} ({PAPER_SEEDS})"
+
+
 def paper_budget_table(
     study: pd.DataFrame, lite: pd.DataFrame, env_id: str = "Hopper-v5"
 ) -> pd.DataFrame:
@@ -856,27 +874,53 @@ def paper_budget_table(
     of the 1M grid, several folders concatenated) and the study's best-policy and final
     returns, each "mean +- std (n)". ``study`` and ``lite`` are :func:`.results.load_best`
     frames."""
-    fam = env_family(env_id)
-
-    def cell(df: pd.DataFrame, algo: str, value: str) -> str:
-        v = pd.to_numeric(df.loc[(df["algo"] == algo) & (df["env_id"] == env_id), value], "coerce")
-        v = v.dropna()
-        if v.empty:
-            return ""
-        sd = f" ± {v.std(ddof=1):.0f}" if len(v) > 1 else ""
-        return f"{v.mean():.0f}{sd} ({len(v)})"
-
-    rows = []
-    for algo, what, paper_row in PAPER_BUDGET_CELLS:
-        m, sd = PAPER_TABLE1.get(paper_row or "", {}).get(fam, (None, None))
-        rows.append(
-            {
-                "algo": algo,
-                "what": what,
-                "paper": "" if m is None else f"{m:.0f} ± {sd:.0f} ({PAPER_SEEDS})",
-                "lite_best": cell(lite, algo, "best_ret_mean") if not lite.empty else "",
-                "best": cell(study, algo, "best_ret_mean") if not study.empty else "",
-                "final": cell(study, algo, "final_ret") if not study.empty else "",
-            }
-        )
+    rows = [
+        {
+            "algo": algo,
+            "what": what,
+            "paper": _paper_cell(paper_row, env_id),
+            "lite_best": _mean_std_cell(lite, algo, env_id, "best_ret_mean"),
+            "best": _mean_std_cell(study, algo, env_id, "best_ret_mean"),
+            "final": _mean_std_cell(study, algo, env_id, "final_ret"),
+        }
+        for algo, what, paper_row in PAPER_BUDGET_CELLS
+    ]
     return pd.DataFrame(rows, columns=PAPER_BUDGET_COLUMNS)
+
+
+# The cells of Table 1 at the paper's budget on all five tasks (paper-hopper's Hopper beside
+# paper-rest's four): (label, what it is, the paper's row it stands beside). The authors' CPPO
+# runs with their per-task settings; its Hopper number alone matches the paper's CPPO.
+FIVE_TASK_CELLS: tuple[tuple[str, str, str], ...] = (
+    ("ppo", "PPO (gamma 0.99)", "ppo"),
+    ("cppo-code", "CPPO, the authors' code and per-task settings", "cppo"),
+)
+# The rows of each cell: (source, what its numbers are).
+FIVE_TASK_SOURCES: tuple[tuple[str, str], ...] = (
+    ("paper", "the paper: best policy, 10 seeds, 3M steps, MuJoCo -v3"),
+    ("lite", "lite: best policy, 5 seeds, 1M steps"),
+    ("best", "ours at the paper's budget: best policy, 10 seeds, 3M steps"),
+    ("final", "ours at the paper's budget: final return, 10 seeds, 3M steps"),
+)
+
+
+def five_task_table1(study: pd.DataFrame, lite: pd.DataFrame, envs: Sequence[str]) -> pd.DataFrame:
+    """Table 1 at the paper's budget over several tasks: for each cell of
+    :data:`FIVE_TASK_CELLS` one row per source (:data:`FIVE_TASK_SOURCES`), and one column per
+    env of ``envs``, each "mean ± std (n)" ("" where a source has no runs of the cell there).
+    ``study``: :func:`.results.load_best` frames of the paper-budget studies, concatenated
+    (each task from the study that ran it); ``lite``: the same of the 1M grid."""
+    frames = {"lite": (lite, "best_ret_mean"), "best": (study, "best_ret_mean"),
+              "final": (study, "final_ret")}  # fmt: skip
+    rows = []
+    for algo, what, paper_row in FIVE_TASK_CELLS:
+        for source, _ in FIVE_TASK_SOURCES:
+            row = {"algo": algo, "what": what, "source": source}
+            for env_id in envs:
+                if source == "paper":
+                    row[env_id] = _paper_cell(paper_row, env_id)
+                else:
+                    df, value = frames[source]
+                    row[env_id] = _mean_std_cell(df, algo, env_id, value)
+            rows.append(row)
+    return pd.DataFrame(rows, columns=["algo", "what", "source", *envs])
