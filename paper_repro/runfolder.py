@@ -455,6 +455,8 @@ def check_finished_run(run_dir: str | Path) -> None:
             raise FileNotFoundError(f"{run / name}: missing from a finished run; {RUN_FILE_FIX}")
     read_json(run / CONFIG, fix=RUN_FILE_FIX)
     done = read_done(run)
+    if "epochs" not in done:
+        raise CorruptFile(run / DONE, "not a run's done record (no epochs)", RUN_FILE_FIX)
     read_progress(run / PROGRESS, int(done["epochs"]))
     load_policy(run / POLICY_FINAL)
 
@@ -472,13 +474,14 @@ def write_done(out: Path, epochs: int, total_steps: int, best_ret_mean: float) -
 
 
 def read_done(run_dir: str | Path) -> dict[str, Any] | None:
-    """A run's done record (None: the run is unfinished); CorruptFile if it is damaged."""
+    """A run's done record (None: the run is unfinished); CorruptFile if it is not a JSON
+    object. Records of older versions may lack ``epochs`` (:func:`check_finished_run` asks)."""
     path = Path(run_dir) / DONE
     if not path.is_file():
         return None
     done = read_json(path, fix=RUN_FILE_FIX)
-    if not isinstance(done, dict) or "epochs" not in done:
-        raise CorruptFile(path, "not a run's done record (no epochs)", RUN_FILE_FIX)
+    if not isinstance(done, dict):
+        raise CorruptFile(path, "not a run's done record (not a JSON object)", RUN_FILE_FIX)
     return done
 
 
