@@ -344,6 +344,8 @@ def test_verdict_rule_edge_cases():
     assert S.verdict_text("undecided", 2) == "undecided at 2 seeds"
     assert S.verdict_text("undecided", 1) == "undecided at 1 seed"
     assert S.verdict_text("holds", 10) == "holds"
+    assert S.verdict_text("undecided", 8, per_seed=False) == "undecided at n = 8"
+    assert S.verdict_text("holds", 8, per_seed=False) == "holds"
 
 
 def _two_algos(n: int, gap: float) -> pd.DataFrame:
@@ -1410,6 +1412,14 @@ def test_correct_claims_adjusts_within_each_family_only():
     assert table.set_index("family").loc["return: cppo vs trpo", "decided_raw"] == 7
     # Both mass modes are one claim: their rows share a family.
     assert C.claim_family("mass", "cppo", "ppo") == "mass: cppo vs ppo"
+
+
+def test_an_undecided_row_counts_seeds_only_where_it_compares_two_cells():
+    two = _claim("return", "E0", "cppo", "ppo", 0.4, "undecided")
+    one = {**_claim("degrades", "E0", "every algorithm", math.nan, 0.3, "undecided"),
+           "n_target": 8, "n_baseline": 0}  # one value per algorithm  # fmt: skip
+    out = C.correct_claims(pd.DataFrame([two, one]))
+    assert list(out["verdict_text"]) == ["undecided at 5 seeds", "undecided at n = 8"]
 
 
 @pytest.fixture(scope="module")

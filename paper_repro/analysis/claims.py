@@ -463,7 +463,7 @@ def degradation_claims(
                 "p_value": p,
                 "test": "Wilcoxon signed-rank over algorithms",
                 "verdict": v,
-                "verdict_text": verdict_text(v, per_algo.size),
+                "verdict_text": verdict_text(v, per_algo.size, per_seed=False),
             }
             rows.append(_claim_row("degrades", e, d, "drop", "every algorithm", "", stats))
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
@@ -616,8 +616,11 @@ def correct_families(
         for v, q in zip(equiv, out["p_equiv_holm"], strict=True)
     ]
     n = np.minimum(out["n_target"].astype(int), out["n_baseline"].replace(0, 10**9).astype(int))
+    # A row without a baseline tests one group of values (per algorithm, per run): not seeds.
+    two_cells = out["n_baseline"].astype(int) > 0
     out["verdict_text"] = [
-        verdict_text(v, int(k)) for v, k in zip(out["verdict_corrected"], n, strict=True)
+        verdict_text(v, int(k), bool(s))
+        for v, k, s in zip(out["verdict_corrected"], n, two_cells, strict=True)
     ]
     return out
 

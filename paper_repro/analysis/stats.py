@@ -357,9 +357,15 @@ def verdict(
     return "undecided"
 
 
-def verdict_text(v: str, n_min: int) -> str:
-    """The verdict as a sentence: 'undecided at 2 seeds' for an undecided one."""
-    return f"undecided at {n_min} seed{'s' if n_min != 1 else ''}" if v == "undecided" else v
+def verdict_text(v: str, n_min: int, per_seed: bool = True) -> str:
+    """The verdict as a sentence: 'undecided at 2 seeds' for an undecided one, or with
+    ``per_seed=False`` (a test over one group of values, such as one per algorithm or one per
+    run, not seeds of two cells) 'undecided at n = 8'."""
+    if v != "undecided":
+        return v
+    if not per_seed:
+        return f"undecided at n = {n_min}"
+    return f"undecided at {n_min} seed{'s' if n_min != 1 else ''}"
 
 
 # -- how large: effect sizes and equivalence ---------------------------------------------------
