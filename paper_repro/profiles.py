@@ -75,7 +75,7 @@ import hashlib
 import json
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -368,43 +368,18 @@ def parse_profile(
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ValueError("description must be a string")
-
     variants = _variants(data.get("variants", {}))
-    algos = _str_list(data["algos"], "algos")
-    for a in algos:
-        if a not in CONFIGS and a not in variants:
-            raise ValueError(_unknown_algos_entry(a, variants))
-    unused = sorted(set(variants) - set(algos))
-    if unused:
-        raise ValueError(f"variants {unused} are declared but not listed in algos {list(algos)}")
+    algos = _algo_list(data["algos"], variants)
     envs = _str_list(data["envs"], "envs")
     for e in envs:
         _check_env_id(e)
     seeds = _seeds(data["seeds"])
     total_steps = _positive_int(data["total_steps"], "total_steps")
-
-    overrides = _table(data.get("overrides", {}), "overrides")
-    env_overrides = _table(data.get("env_overrides", {}), "env_overrides")
-    algo_overrides = _table(data.get("algo_overrides", {}), "algo_overrides")
-    for e, ov in env_overrides.items():
-        if e not in envs:
-            raise ValueError(
-                f"env_overrides names {e!r}{did_you_mean(e, envs)}, which is not in envs "
-                f"{list(envs)}"
-            )
-        _table(ov, f"env_overrides.{e}")
-    for a, ov in algo_overrides.items():
-        if a not in algos:
-            raise ValueError(
-                f"algo_overrides names {a!r}{did_you_mean(a, algos)}, which is not in algos "
-                f"{list(algos)}"
-            )
-        _table(ov, f"algo_overrides.{a}")
+    overrides, env_overrides, algo_overrides = _override_tables(data, algos, envs)
     job_order = data.get("job_order", "env")
     if job_order not in JOB_ORDERS:
         raise ValueError(f"job_order must be one of {list(JOB_ORDERS)}; got {job_order!r}")
     env_algos = _env_algos(data.get("env_algos", {}), algos, envs)
-
     profile = Profile(
         name=name,
         path=path or Path(f"{name}.toml"),
@@ -413,9 +388,9 @@ def parse_profile(
         envs=envs,
         seeds=seeds,
         total_steps=total_steps,
-        overrides=dict(overrides),
-        env_overrides={k: dict(v) for k, v in env_overrides.items()},
-        algo_overrides={k: dict(v) for k, v in algo_overrides.items()},
+        overrides=overrides,
+        env_overrides=env_overrides,
+        algo_overrides=algo_overrides,
         variants=variants,
         references=_references(data.get("reference", []), algos, envs, seeds),
         seeds_per_process=_positive_int(data.get("seeds_per_process", 1), "seeds_per_process"),
@@ -423,18 +398,59 @@ def parse_profile(
         job_order=job_order,
         env_algos=env_algos,
     )
-    # Every run's config must build: make_config checks keys, types and ranges.
-    for env_id in envs:
+    _check_run_configs(profile)
+    evaluations, risk = _evaluations(data.get("evaluate", {}), data.get("risk"), envs)
+    plan = _plan(data["analysis"], profile, evaluations) if "analysis" in data else None
+    return Profile(**{**profile.__dict__, "evaluations": evaluations, "risk": risk, "plan": plan})
+
+
+def _algo_list(raw: Any, variants: Mapping[str, Variant]) -> tuple[str, ...]:
+    """The profile's ``algos``: algorithms and declared variants, every variant listed."""
+    algos = _str_list(raw, "algos")
+    for a in algos:
+        if a not in CONFIGS and a not in variants:
+            raise ValueError(_unknown_algos_entry(a, variants))
+    unused = sorted(set(variants) - set(algos))
+    if unused:
+        raise ValueError(f"variants {unused} are declared but not listed in algos {list(algos)}")
+    return algos
+
+
+def _override_tables(
+    data: Mapping[str, Any], algos: Sequence[str], envs: Sequence[str]
+) -> tuple[dict[str, Any], dict[str, dict[str, Any]], dict[str, dict[str, Any]]]:
+    """``overrides``, ``env_overrides`` and ``algo_overrides``, each naming only listed envs
+    and algorithms."""
+    overrides = _table(data.get("overrides", {}), "overrides")
+    env_overrides = _table(data.get("env_overrides", {}), "env_overrides")
+    algo_overrides = _table(data.get("algo_overrides", {}), "algo_overrides")
+    for kind, table, listed in (("env", env_overrides, envs), ("algo", algo_overrides, algos)):
+        for key, ov in table.items():
+            if key not in listed:
+                raise ValueError(
+                    f"{kind}_overrides names {key!r}{did_you_mean(key, listed)}, which is not "
+                    f"in {kind}s {list(listed)}"
+                )
+            _table(ov, f"{kind}_overrides.{key}")
+    return (
+        dict(overrides),
+        {k: dict(v) for k, v in env_overrides.items()},
+        {k: dict(v) for k, v in algo_overrides.items()},
+    )
+
+
+def _check_run_configs(profile: Profile) -> None:
+    """Every run's config must build: make_config checks keys, types and ranges."""
+    for env_id in profile.envs:
         for name in profile.algos_for(env_id):
             ov = profile.run_overrides(name, env_id)
             for k in ("algo", "env_id", "seed"):
                 if k in ov:
                     raise ValueError(f"overrides may not set {k!r}; use the algos/envs/seeds lists")
-            what = f"variant {name} ({profile.base_algo(name)})" if name in variants else name
+            base = profile.base_algo(name)
+            what = f"variant {name} ({base})" if name in profile.variants else name
             try:
-                cfg = make_config(
-                    profile.base_algo(name), {**ov, "env_id": env_id, "seed": seeds[0]}
-                )
+                cfg = make_config(base, {**ov, "env_id": env_id, "seed": profile.seeds[0]})
             except ValueError as err:
                 raise ValueError(f"overrides for {what} on {env_id}: {err}") from None
             if cfg.total_steps < cfg.steps_per_epoch:
@@ -443,21 +459,16 @@ def parse_profile(
                     f"steps_per_epoch ({cfg.steps_per_epoch}): not even one epoch"
                 )
 
-    evaluations, risk = _evaluations(data.get("evaluate", {}), data.get("risk"), envs)
-    plan = None
-    if "analysis" in data:
-        plan = parse_plan(
-            data["analysis"],
-            algos,
-            envs,
-            [e.disturbance for e in evaluations],
-            {
-                e: profile.algos_for(e)
-                + tuple(a for ref in profile.references if e in ref.envs for a in ref.algos)
-                for e in envs
-            },
-        )
-    return Profile(**{**profile.__dict__, "evaluations": evaluations, "risk": risk, "plan": plan})
+
+def _plan(raw: Any, profile: Profile, evaluations: Sequence[Any]) -> Plan:
+    """The ``[analysis]`` plan, its cells checked against the runs each env has (the profile's
+    own and its references')."""
+    cells = {
+        e: profile.algos_for(e)
+        + tuple(a for ref in profile.references if e in ref.envs for a in ref.algos)
+        for e in profile.envs
+    }
+    return parse_plan(raw, profile.algos, profile.envs, [e.disturbance for e in evaluations], cells)
 
 
 def _env_algos(

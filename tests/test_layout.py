@@ -95,7 +95,6 @@ LONG_FUNCTIONS = {
     "theory/lower_bound.py:check_theorem4": 173,
     "theory/observation.py:check_theorem2": 163,
     "theory/gradients.py:check_lagrangian_gradients": 108,
-    "profiles.py:parse_profile": 103,
     "theory/cvar_dual.py:check_cvar_lp": 101,
     "frontdoor.py:study_block": 100,
     "batched.py:fit_values": 93,
