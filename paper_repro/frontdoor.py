@@ -587,43 +587,15 @@ def study_block(figures_dir: str | os.PathLike) -> str:
     secondary family's decided rows, and what the study does to lite's Hopper verdicts."""
     folder = Path(figures_dir) / STUDY_FIGURES
     summary = json.loads(_read(folder, STUDY_SUMMARY).read_text())
-    done = sum(summary.get("finished_runs", {}).values())
-    rows = summary.get("table1_hopper", [])
-    status = (
-        f"**Status: {done} of {study_runs()} runs trained and evaluated** "
-        f"({summary.get('caption', '')})."
-    )
-    seeds, waiting = summary.get("analysed_seeds"), summary.get("waiting_runs", 0)
-    if seeds is not None and done < study_runs():
-        status += (
-            f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished"
-            f" in all six cells ({_seed_range(seeds)})"
-        )
-        runs_wait = "run of the next seed waits" if waiting == 1 else "runs of the next seed wait"
-        status += f"; {waiting} finished {runs_wait} for its other cells." if waiting else "."
-    if done < study_runs():
-        status += (
-            " The study runs seed by seed, so a partial grid compares like with like; every"
-            " verdict below is the pre-registered analysis of those runs, and with fewer than 3"
-            " seeds per cell it is undecided by construction."
-            " **These are interim looks, not the study's result**: the pre-registered analysis"
-            " is the one of all 10 seeds, a test repeated as seeds arrive is not corrected for"
-            " the repetition, and a verdict now may not survive to the end."
-        )
-    else:
-        status += (
-            " Every verdict below is the pre-registered analysis of all of them; the looks"
-            " published while the grid filled changed neither the plan nor when it stopped."
-        )
     lines = [
-        status,
+        _study_status(summary),
         "",
         "| cell | what it is | paper | lite (1M x 5) | best-policy, 3M | final, 3M |",
         "|---|---|---|---|---|---|",
         *[
             f"| `{r['algo']}` | {r['what']} | {r['paper']} | {r['lite_best']} | {r['best']} | "
             f"{r['final']} |"
-            for r in rows
+            for r in summary.get("table1_hopper", [])
         ],
         "",
         f"- {summary.get('primary_sentence', '')}",
@@ -642,6 +614,42 @@ def study_block(figures_dir: str | os.PathLike) -> str:
             *["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in activity],
             "",
         ]
+    return "\n".join(lines + _study_families(summary) + _study_vs_lite(summary))
+
+
+def _study_status(summary: dict[str, Any]) -> str:
+    """How much of the study's grid is done, and how to read its verdicts so far."""
+    done = sum(summary.get("finished_runs", {}).values())
+    status = (
+        f"**Status: {done} of {study_runs()} runs trained and evaluated** "
+        f"({summary.get('caption', '')})."
+    )
+    seeds, waiting = summary.get("analysed_seeds"), summary.get("waiting_runs", 0)
+    if seeds is not None and done < study_runs():
+        status += (
+            f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished"
+            f" in all six cells ({_seed_range(seeds)})"
+        )
+        runs_wait = "run of the next seed waits" if waiting == 1 else "runs of the next seed wait"
+        status += f"; {waiting} finished {runs_wait} for its other cells." if waiting else "."
+    if done < study_runs():
+        return status + (
+            " The study runs seed by seed, so a partial grid compares like with like; every"
+            " verdict below is the pre-registered analysis of those runs, and with fewer than 3"
+            " seeds per cell it is undecided by construction."
+            " **These are interim looks, not the study's result**: the pre-registered analysis"
+            " is the one of all 10 seeds, a test repeated as seeds arrive is not corrected for"
+            " the repetition, and a verdict now may not survive to the end."
+        )
+    return status + (
+        " Every verdict below is the pre-registered analysis of all of them; the looks"
+        " published while the grid filled changed neither the plan nor when it stopped."
+    )
+
+
+def _study_families(summary: dict[str, Any]) -> list[str]:
+    """One line per secondary family: its decided rows, its equivalent ones, its numbers."""
+    lines = []
     named = summary.get("decided_rows", {})
     for f in summary.get("families", []):
         if f["family"] == "primary":
@@ -659,28 +667,32 @@ def study_block(figures_dir: str | os.PathLike) -> str:
                 f"{f['rows']}: " + "; ".join(equivalent) + "."
             )
         lines += [f"  - {r}." for r in summary.get("family_numbers", {}).get(f["family"], [])]
+    return lines
+
+
+def _study_vs_lite(summary: dict[str, Any]) -> list[str]:
+    """What the study does to lite's Hopper verdicts, every outcome named (none: an answer)."""
     vs, vs_rows = summary.get("vs_lite", {}), summary.get("vs_lite_rows", {})
-    if vs:
+    if not vs:
+        return []
+    lines = [
+        "- Lite's Hopper verdicts at this budget (the rows of the study that lite also asked;"
+        " the table: `figures/paper-hopper/paper_hopper_vs_lite.md`):"
+    ]
+    for outcome in LITE_OUTCOMES:
+        if outcome in vs:
+            rows = vs_rows.get(outcome, [])  # one per comparison
+            lines.append(f"  - {outcome} ({vs[outcome]})" + (":" if rows else "."))
+            lines += [f"    - {r}." for r in rows]
+    missing = [o for o in LITE_OUTCOMES if o not in vs]
+    of_decided = [o for o in LITE_OUTCOMES if o not in ("decides", "leaves undecided")]
+    if set(of_decided) <= set(missing):  # one reason covers all three
         lines.append(
-            "- Lite's Hopper verdicts at this budget (the rows of the study that lite also asked;"
-            " the table: `figures/paper-hopper/paper_hopper_vs_lite.md`):"
+            f"  - {', '.join(of_decided)}: none; lite decided none of these rows after its"
+            " correction."
         )
-        for outcome in LITE_OUTCOMES:
-            if outcome in vs:
-                rows = vs_rows.get(outcome, [])  # one per comparison
-                lines.append(f"  - {outcome} ({vs[outcome]})" + (":" if rows else "."))
-                lines += [f"    - {r}." for r in rows]
-        # Say what it does to none of them too: an absent category is an answer, not a gap.
-        missing = [o for o in LITE_OUTCOMES if o not in vs]
-        of_decided = [o for o in LITE_OUTCOMES if o not in ("decides", "leaves undecided")]
-        if set(of_decided) <= set(missing):  # one reason covers all three
-            lines.append(
-                f"  - {', '.join(of_decided)}: none; lite decided none of these rows after its"
-                " correction."
-            )
-            missing = [o for o in missing if o not in of_decided]
-        lines += [f"  - {o}: none." for o in missing]
-    return "\n".join(lines)
+        missing = [o for o in missing if o not in of_decided]
+    return lines + [f"  - {o}: none." for o in missing]
 
 
 def update_block(path: str | os.PathLike, start: str, end: str, text: str) -> bool:
