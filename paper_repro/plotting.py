@@ -579,10 +579,6 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
     beside "which side". For one task's many questions, where a heatmap would be a diagonal of
     mostly empty panels. ``cells``: the frame of :func:`claims_figure` (``col`` is not used)."""
     from matplotlib.lines import Line2D
-    from matplotlib.transforms import blended_transform_factory
-
-    def at_right(a: Any) -> Any:
-        return blended_transform_factory(a.transAxes, a.transData)
 
     if cells.empty:
         return _no_comparisons_figure(title, caption)
@@ -604,37 +600,8 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
     span = min(span, 1.0) * 1.05
     for (ax, ex), panel in zip(axes, panels, strict=True):
         sub = cells[cells["panel"] == panel].reset_index(drop=True)
-        for k, r in enumerate(sub.itertuples()):
-            colour = VERDICT_COLOUR.get(r.verdict, UNDECIDED_COLOUR)
-            if np.isfinite(r.poi):
-                ax.errorbar(
-                    r.poi, k, xerr=[[r.poi - r.poi_lo], [r.poi_hi - r.poi]],
-                    fmt="o", color=colour, ms=4, capsize=2, lw=1.2,
-                )  # fmt: skip
-            _effect_line(ex, k, r)
-            mark = (
-                f"P {r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}"
-                if np.isfinite(r.poi)
-                else "no P (see the table)"
-            )
-            mark += effect_label(r).replace("\n", "; ")
-            ex.text(1.01, k, mark, transform=at_right(ex), va="center", fontsize=7.5, color=colour)
-        ax.axvline(0.5, color="k", lw=0.8, ls="--")
-        ax.set_xlim(-0.02, 1.02)  # a marker at P = 0 or 1 shows whole
-        ax.set_ylim(len(sub) - 0.5, -0.5)  # the first comparison on top
-        ax.set_yticks(range(len(sub)), sub["row"], fontsize=7.5)
-        ax.tick_params(axis="y", length=0)
-        ax.set_title(panel, fontsize=9, loc="left")
         m = float(margins[cells["panel"] == panel].max()) if len(margins) else np.nan
-        if np.isfinite(m):
-            ex.axvspan(-m, m, color="#c7e9c0", alpha=0.6, lw=0)
-        ex.axvline(0.0, color="k", lw=0.8, ls="--")
-        ex.set_xlim(-span, span)
-        ex.set_ylim(len(sub) - 0.5, -0.5)
-        ex.set_yticks([])
-        ex.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:+.0%}"))
-        ex.xaxis.set_major_locator(plt.MaxNLocator(5, symmetric=True))
-        ex.tick_params(axis="x", labelsize=7.5)
+        _interval_panel(ax, ex, sub, panel, m, span)
     axes[-1, 0].set_xlabel("P(target better than baseline)\nwith its 95% bootstrap interval")
     axes[-1, 1].set_xlabel(
         "relative effect (IQM ratio - 1, or difference over the baseline's scale)\n"
@@ -654,6 +621,46 @@ def interval_figure(cells: pd.DataFrame, title: str, caption: str) -> plt.Figure
         fontsize=9,
     )
     return fig
+
+
+def _interval_panel(
+    ax: plt.Axes, ex: plt.Axes, sub: pd.DataFrame, panel: str, margin: float, span: float
+) -> None:
+    """One family's rows: P(better) with its interval on ``ax``, the effect on ``ex`` (its
+    margin ``margin`` shaded, the x-axis +-``span``), each row's numbers at the right."""
+    from matplotlib.transforms import blended_transform_factory
+
+    at_right = blended_transform_factory(ex.transAxes, ex.transData)
+    for k, r in enumerate(sub.itertuples()):
+        colour = VERDICT_COLOUR.get(r.verdict, UNDECIDED_COLOUR)
+        if np.isfinite(r.poi):
+            ax.errorbar(
+                r.poi, k, xerr=[[r.poi - r.poi_lo], [r.poi_hi - r.poi]],
+                fmt="o", color=colour, ms=4, capsize=2, lw=1.2,
+            )  # fmt: skip
+        _effect_line(ex, k, r)
+        mark = (
+            f"P {r.poi:.2f} {VERDICT_MARK.get(r.verdict, '?')}"
+            if np.isfinite(r.poi)
+            else "no P (see the table)"
+        )
+        mark += effect_label(r).replace("\n", "; ")
+        ex.text(1.01, k, mark, transform=at_right, va="center", fontsize=7.5, color=colour)
+    ax.axvline(0.5, color="k", lw=0.8, ls="--")
+    ax.set_xlim(-0.02, 1.02)  # a marker at P = 0 or 1 shows whole
+    ax.set_ylim(len(sub) - 0.5, -0.5)  # the first comparison on top
+    ax.set_yticks(range(len(sub)), sub["row"], fontsize=7.5)
+    ax.tick_params(axis="y", length=0)
+    ax.set_title(panel, fontsize=9, loc="left")
+    if np.isfinite(margin):
+        ex.axvspan(-margin, margin, color="#c7e9c0", alpha=0.6, lw=0)
+    ex.axvline(0.0, color="k", lw=0.8, ls="--")
+    ex.set_xlim(-span, span)
+    ex.set_ylim(len(sub) - 0.5, -0.5)
+    ex.set_yticks([])
+    ex.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:+.0%}"))
+    ex.xaxis.set_major_locator(plt.MaxNLocator(5, symmetric=True))
+    ex.tick_params(axis="x", labelsize=7.5)
 
 
 EQUIVALENT_COLOUR = "#238b45"

@@ -100,7 +100,6 @@ LONG_FUNCTIONS = {
     "theory/transition.py:check_theorem1": 92,
     "evaluate.py:_evaluate_locked": 91,
     "rollout.py:collect_rollouts": 84,
-    "plotting.py:interval_figure": 83,
     "evaluate.py:evaluate_runs": 82,
 }
 
