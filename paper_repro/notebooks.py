@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from paper_repro import robustness_figures
+from paper_repro.runfolder import study_complete
 
 REPO = Path(__file__).resolve().parent.parent
 NOTEBOOKS = REPO / "notebooks"
@@ -78,13 +79,6 @@ PROFILE_ONLY_NOTEBOOKS = {
     "dose_hopper": "dose-hopper",
     "paper_rest": "paper-rest",
 }
-
-
-def study_results_complete(profile: str, results_root: Path = REPO / "results") -> bool:
-    """Whether ``results/<profile>`` holds a manifest whose every job is evaluated."""
-    from paper_repro.runfolder import study_complete
-
-    return study_complete(results_root / profile)
 
 
 def _run_order(name: str) -> tuple[bool, str]:
@@ -218,7 +212,7 @@ def run_all(
     runs = [r for r in notebook_runs(only) if r.name not in PROFILE_ONLY_NOTEBOOKS]
     for i, run in enumerate(runs, 1):
         study = STUDY_NOTEBOOKS.get(run.name)
-        if study is not None and not study_results_complete(study):
+        if study is not None and not study_complete(REPO / "results" / study):
             print(
                 f"[{i}/{len(runs)}] {run.name}: skipped, results/{study} is incomplete "
                 f"(make it with `paper-repro sweep --profile {study}`)",

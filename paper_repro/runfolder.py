@@ -189,7 +189,7 @@ def load_policy(path: str | Path) -> tuple[dict[str, torch.Tensor], BaseConfig, 
         raise CorruptFile(
             path,
             f"not a readable safetensors file ({type(err).__name__}: {err})",
-            "restore it (e.g. from git), or delete the run folder and retrain it",
+            RUN_FILE_FIX,
         ) from None
     if "config" not in meta:
         raise ValueError(f"{path} is not a paper_repro policy file (no config in its metadata)")
@@ -277,7 +277,7 @@ def _rows_of(header: list[str], lines: list[str]) -> list[dict[str, Any]]:
 def resume_rows(out: Path, epoch: int) -> list[dict[str, Any]]:
     """The progress rows of a run resumed at ``epoch`` (rows past it belong to epochs that
     are trained again and are dropped; a file cut or damaged there is rebuilt the same way)."""
-    path = out / "progress.csv"
+    path = out / PROGRESS
     rows, _ = _parse_progress(path) if path.exists() else ([], None)
     if len(rows) < epoch:
         raise CorruptFile(
@@ -299,7 +299,7 @@ def seeds_sharing_clock(run_dir: str | Path) -> int:
     process trained together (``meta.json``'s ``trainer.seeds_in_process``; 1 for a run
     trained alone, or one whose meta.json is absent or predates the field). Divide its
     ``time`` by it for the run's own share. A corrupt meta.json raises :class:`CorruptFile`."""
-    meta = Path(run_dir) / "meta.json"
+    meta = Path(run_dir) / META
     if not meta.exists():
         return 1
     trainer = read_json(meta).get("trainer", {})

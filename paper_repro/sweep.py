@@ -824,8 +824,8 @@ def _run_sweep(
     seeds_per_process: int | None = None,
     tensorboard: bool = False,
 ) -> SweepResult:
-    state = _Sweep(prof, results, progress, log, stop_after_epochs, tensorboard)
-    state.group_size = seeds_per_process or prof.seeds_per_process
+    group_size = seeds_per_process or prof.seeds_per_process
+    state = _Sweep(prof, results, progress, log, stop_after_epochs, tensorboard, group_size)
     state.start(executor)
     state.schedule(executor, jobs, address)
     return state.finish()
@@ -847,6 +847,7 @@ class _Sweep:
         log: Callable[[str], None] | None,
         stop_after_epochs: int | None,
         tensorboard: bool,
+        group_size: int,
     ) -> None:
         self.prof, self.results = prof, results
         self.own_jobs, self.reference_jobs = prof.jobs(), prof.reference_jobs()
@@ -856,7 +857,7 @@ class _Sweep:
         self.manifest_path = results / runfolder.MANIFEST
         self.log_path = results / LOG_NAME
         self.stop_after_epochs, self.tensorboard = stop_after_epochs, tensorboard
-        self.group_size = prof.seeds_per_process
+        self.group_size = group_size  # seeds trained in one process
         self.progress, self.log = progress, log
         self.say = log or (print if progress else (lambda s: None))
         self.bar: Any = None
