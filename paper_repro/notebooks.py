@@ -81,6 +81,12 @@ PROFILE_ONLY_NOTEBOOKS = {
 }
 
 
+def study_results_complete(profile: str, results_root: Path = REPO / "results") -> bool:
+    """Whether ``results/<profile>`` holds a manifest whose every job is evaluated (what the
+    study notebooks ask of their profile's folder)."""
+    return study_complete(results_root / profile)
+
+
 def _run_order(name: str) -> tuple[bool, str]:
     return (not name.startswith("theory"), name)
 
@@ -212,7 +218,7 @@ def run_all(
     runs = [r for r in notebook_runs(only) if r.name not in PROFILE_ONLY_NOTEBOOKS]
     for i, run in enumerate(runs, 1):
         study = STUDY_NOTEBOOKS.get(run.name)
-        if study is not None and not study_complete(REPO / "results" / study):
+        if study is not None and not study_results_complete(study):
             print(
                 f"[{i}/{len(runs)}] {run.name}: skipped, results/{study} is incomplete "
                 f"(make it with `paper-repro sweep --profile {study}`)",
