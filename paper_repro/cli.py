@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from paper_repro.config import CONFIGS, CVAR_ALGOS
+from paper_repro.algos import CONFIGS, CVAR_ALGOS
 
 
 def parse_seeds(spec: str) -> list[int]:

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from paper_repro.config import CVaRConfig
+from paper_repro.algos.configs import CVaRConfig
 from paper_repro.risk import lower_tail_var, worst_k_mean
 
 

@@ -53,8 +53,8 @@ import pandas as pd
 import torch
 
 from paper_repro import runfolder
-from paper_repro.algos import ALGORITHMS
-from paper_repro.config import BaseConfig
+from paper_repro.algos import PENALTY_ALGOS
+from paper_repro.algos.configs import BaseConfig
 from paper_repro.disturbances import check_levels, default_levels
 from paper_repro.disturbances import get as get_disturbance
 from paper_repro.envs import make_env
@@ -779,8 +779,6 @@ def _risk_rows(
 
 
 # -- how the authors' CVaR penalty acts -------------------------------------------------------
-# The algorithms whose class says it penalises advantages per step (cppo-code).
-PENALTY_ALGOS = tuple(name for name, cls in ALGORITHMS.items() if cls.PER_STEP_PENALTY)
 
 
 def penalty_activity(
@@ -795,17 +793,12 @@ def penalty_activity(
     nu and lambda of its last epoch (``progress.csv``'s ``eta`` and ``lam``), or with
     ``multipliers = (nu, lam)``.
 
-    Returns ``penalised`` (share of steps with u_t > 0), ``capped`` (share of those whose u_t is
-    the cap ``cvar_clip_ratio * |V(s_t)|``), ``penalty_mean`` (mean u_t over penalised steps,
-    times the whole-buffer multiplicity if the run has the bug; reward units),
-    ``advantage_std`` (std of the GAE advantages before the penalty and before normalisation,
-    the same units), ``return_so_far_median`` (median undiscounted return of the path before a
-    penalised step: small means the first steps of paths), NaN where nothing is penalised.
+    Returns the run's identity, ``nu``, ``lam`` and
+    :func:`paper_repro.algos.cppo_code.penalty_statistics` (what the penalty does, in reward
+    units).
     """
-    from paper_repro.algos.cppo_code import per_step_penalty, whole_buffer_multiplicity
-    from paper_repro.algos.ppo import PPO
+    from paper_repro.algos.cppo_code import penalty_statistics
     from paper_repro.fastenv import make_env_batch
-    from paper_repro.rollout import collect_rollout, estimated_returns, evaluate_values
 
     if int(epochs) < 1:
         raise ValueError(f"epochs must be a positive integer; got {epochs!r}")
@@ -822,26 +815,10 @@ def penalty_activity(
         nu, lam = (float(x) for x in multipliers)
     envs = make_env_batch(cfg.env_id, cfg.num_envs, int(seed), cfg.max_ep_len, cfg.env_backend, 1)
     rng = np.random.Generator(np.random.PCG64(int(seed)))
-    pens, caps, sizes, advs, so_far = [], [], [], [], []
     try:
-        for _ in range(int(epochs)):
-            rollout = collect_rollout(algo.actor, envs, cfg.steps_per_env, rng)
-            evaluate_values(rollout, algo.critic)
-            adv, _ = PPO.advantages(algo, rollout)  # GAE alone: the penalty is what we measure
-            u = per_step_penalty(estimated_returns(rollout), rollout.val, nu, lam, cfg)
-            pen = u > 0
-            caps.append(pen & (u >= np.abs(rollout.val) * cfg.cvar_clip_ratio))
-            if cfg.whole_buffer_bug:
-                u = u * whole_buffer_multiplicity(rollout)
-            pens.append(pen)
-            sizes.append(u[pen])
-            advs.append(adv.ravel())
-            so_far.append(rollout.return_so_far[pen])
+        stats = penalty_statistics(algo, envs, rng, int(epochs), nu, lam)
     finally:
         envs.close()
-    pen, cap = np.concatenate([p.ravel() for p in pens]), np.concatenate([c.ravel() for c in caps])
-    size, sofar = np.concatenate(sizes), np.concatenate(so_far)
-    n_pen = int(pen.sum())
     return {
         "run_dir": str(run_dir),
         "algo": cfg.algo,
@@ -850,12 +827,7 @@ def penalty_activity(
         "whole_buffer_bug": bool(cfg.whole_buffer_bug),
         "nu": nu,
         "lam": lam,
-        "steps": int(pen.size),
-        "penalised": n_pen / pen.size,
-        "capped": float(cap.sum() / n_pen) if n_pen else math.nan,
-        "penalty_mean": float(size.mean()) if n_pen else math.nan,
-        "advantage_std": float(np.concatenate(advs).std()),
-        "return_so_far_median": float(np.median(sofar)) if n_pen else math.nan,
+        **stats,
     }
 
 

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from paper_repro.algos import LABELS  # noqa: E402
 from paper_repro.analysis.results import undisturbed_level  # noqa: E402
 from paper_repro.analysis.tables import paper_mass  # noqa: E402
 from paper_repro.disturbances import is_mass  # noqa: E402
@@ -39,19 +40,14 @@ ALGO_COLORS = {
     "cppo-code-gamma0.99": "#8c564b",  # brown: the authors' CPPO at the other discount
     "cppo-code-bug": "#e377c2",
 }
-ALGO_LABELS = {
-    "vpg": "VPG",
-    "trpo": "TRPO",
-    "ppo": "PPO",
+# The algorithms' labels are the registry's; the named variants' are these.
+_VARIANT_LABELS = {
     "ppo-gamma0.999": "PPO, γ 0.999",
-    "pg-cmdp": "PG-CMDP",
-    "pg-cmdp-code": "PG-CMDP (authors' code)",
-    "cppo": "CPPO",
     "cppo-tuned": "CPPO, tuned",
-    "cppo-code": "CPPO (authors' code)",
     "cppo-code-gamma0.99": "CPPO (authors' code), γ 0.99",
     "cppo-code-bug": "CPPO (authors' code, whole-buffer bug)",
 }
+ALGO_LABELS = {name: LABELS.get(name) or _VARIANT_LABELS[name] for name in ALGO_COLORS}
 # Labels without a fixed colour (other variants) get one of these, by a stable hash of the name.
 _FALLBACK_COLORS = ("#bcbd22", "#393b79", "#637939", "#843c39", "#5254a3", "#8ca252", "#ad494a")
 

@@ -80,7 +80,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from paper_repro.config import CONFIGS, did_you_mean, make_config
+from paper_repro.algos import CONFIGS
+from paper_repro.config import did_you_mean, make_config
 from paper_repro.disturbances import UNDISTURBED
 from paper_repro.disturbances import get as get_disturbance
 from paper_repro.disturbances import names as disturbance_names

@@ -35,7 +35,8 @@ import subprocess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from paper_repro.config import BaseConfig, config_from_dict, config_to_dict
+from paper_repro.algos.configs import BaseConfig
+from paper_repro.config import config_from_dict, config_to_dict
 from paper_repro.io import (
     CorruptFile,
     atomic_write,
@@ -49,7 +50,7 @@ if TYPE_CHECKING:  # torch loads only where a run's tensors are read or written
     import numpy as np
     import torch
 
-    from paper_repro.algos import Algorithm
+    from paper_repro.algos.base import Algorithm
 
 CONFIG = "config.json"
 META = "meta.json"

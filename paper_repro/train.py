@@ -21,8 +21,10 @@ import numpy as np
 import torch
 
 from paper_repro import runfolder
-from paper_repro.algos import ALGORITHMS, Algorithm
-from paper_repro.config import BaseConfig, config_differences, config_to_dict, make_config
+from paper_repro.algos import ALGORITHMS
+from paper_repro.algos.base import Algorithm
+from paper_repro.algos.configs import BaseConfig
+from paper_repro.config import config_differences, config_to_dict, make_config
 from paper_repro.envs import EnvBatch
 from paper_repro.fastenv import make_env_batch
 from paper_repro.io import (

@@ -129,7 +129,8 @@ def test_the_study_profiles_parse_and_their_plans_have_the_declared_families():
     assert (primary.target, primary.baseline, primary.metric) == ("cppo-code", "ppo", "final_ret")
     # The authors' per-env settings, and their discounts: matched (0.99) on the three primary
     # tasks, 0.999 on Swimmer; the variants change the discount only.
-    from paper_repro.config import CPPO_CODE_ENV_DEFAULTS, make_config
+    from paper_repro.algos.configs import CPPO_CODE_ENV_DEFAULTS
+    from paper_repro.config import make_config
 
     for j in rest.jobs():
         cfg = make_config(j.algo, {**j.overrides, "env_id": j.env_id, "seed": j.seed})

@@ -6,12 +6,12 @@ math differs); rollouts and advantages come from :mod:`paper_repro.rollout`.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import torch
 
-from paper_repro.config import BaseConfig
+from paper_repro.algos.configs import BaseConfig
 from paper_repro.envs import EnvSpec
 from paper_repro.nets import Critic, GaussianActor
 from paper_repro.rollout import (
@@ -26,10 +26,6 @@ from paper_repro.rollout import (
 
 class Algorithm:
     """Actor, critic and the critic's optimiser; subclasses add the policy update."""
-
-    #: The advantages carry the authors' per-step CVaR penalty (``evaluate.penalty_activity``
-    #: measures how often it acts; ``paper-repro dose`` tabulates it).
-    PER_STEP_PENALTY: ClassVar[bool] = False
 
     def __init__(self, cfg: BaseConfig, spec: EnvSpec):
         self.cfg = cfg

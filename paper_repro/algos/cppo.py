@@ -16,8 +16,8 @@ from typing import Any
 
 import torch
 
+from paper_repro.algos.configs import CPPOConfig
 from paper_repro.algos.ppo import PPO
-from paper_repro.config import CPPOConfig
 from paper_repro.cvar_lagrangian import CVaRLagrangian, step_weights_from
 from paper_repro.envs import EnvSpec
 from paper_repro.rollout import Rollout, TrainBatch

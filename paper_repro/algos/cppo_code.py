@@ -16,14 +16,21 @@ every path ending at or after p. Our E copies are treated as one buffer in copy-
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+import math
+from typing import Any
 
 import numpy as np
 
+from paper_repro.algos.configs import CPPOCodeConfig
 from paper_repro.algos.ppo import PPO
-from paper_repro.config import CPPOCodeConfig
-from paper_repro.envs import EnvSpec
-from paper_repro.rollout import Rollout, TrainBatch, estimated_returns
+from paper_repro.envs import EnvBatch, EnvSpec
+from paper_repro.rollout import (
+    Rollout,
+    TrainBatch,
+    collect_rollout,
+    estimated_returns,
+    evaluate_values,
+)
 
 
 def per_step_penalty(
@@ -48,7 +55,6 @@ def whole_buffer_multiplicity(rollout: Rollout) -> np.ndarray:
 
 class CPPOCode(PPO):
     cfg: CPPOCodeConfig
-    PER_STEP_PENALTY: ClassVar[bool] = True
 
     def __init__(self, cfg: CPPOCodeConfig, spec: EnvSpec):
         super().__init__(cfg, spec)
@@ -82,3 +88,45 @@ class CPPOCode(PPO):
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self.nu, self.lam = float(state["nu"]), float(state["lam"])
+
+
+def penalty_statistics(
+    algo: CPPOCode, envs: EnvBatch, rng: np.random.Generator, epochs: int, nu: float, lam: float
+) -> dict[str, float]:
+    """How the penalty acts on ``algo``'s current actor and critic: ``epochs`` fresh epochs
+    (``algo.cfg.steps_per_env`` steps in each of ``envs``' copies, actions sampled with ``rng``
+    as in training), penalised with the multipliers ``nu`` and ``lam``.
+
+    ``penalised``: share of steps with u_t > 0; ``capped``: share of those whose u_t is the cap
+    ``cvar_clip_ratio * |V(s_t)|``; ``penalty_mean``: mean u_t over penalised steps, times the
+    whole-buffer multiplicity if the config has the bug (reward units); ``advantage_std``: std
+    of the GAE advantages before the penalty and before normalisation (the same units);
+    ``return_so_far_median``: median undiscounted return of the path before a penalised step
+    (small: the first steps of paths). NaN where nothing is penalised.
+    """
+    cfg = algo.cfg
+    pens, caps, sizes, advs, so_far = [], [], [], [], []
+    for _ in range(epochs):
+        rollout = collect_rollout(algo.actor, envs, cfg.steps_per_env, rng)
+        evaluate_values(rollout, algo.critic)
+        adv, _ = PPO.advantages(algo, rollout)  # GAE alone: the penalty is what is measured
+        u = per_step_penalty(estimated_returns(rollout), rollout.val, nu, lam, cfg)
+        pen = u > 0
+        caps.append(pen & (u >= np.abs(rollout.val) * cfg.cvar_clip_ratio))
+        if cfg.whole_buffer_bug:
+            u = u * whole_buffer_multiplicity(rollout)
+        pens.append(pen)
+        sizes.append(u[pen])
+        advs.append(adv.ravel())
+        so_far.append(rollout.return_so_far[pen])
+    pen, cap = np.concatenate([p.ravel() for p in pens]), np.concatenate([c.ravel() for c in caps])
+    size, sofar = np.concatenate(sizes), np.concatenate(so_far)
+    n_pen = int(pen.sum())
+    return {
+        "steps": int(pen.size),
+        "penalised": n_pen / pen.size,
+        "capped": float(cap.sum() / n_pen) if n_pen else math.nan,
+        "penalty_mean": float(size.mean()) if n_pen else math.nan,
+        "advantage_std": float(np.concatenate(advs).std()),
+        "return_so_far_median": float(np.median(sofar)) if n_pen else math.nan,
+    }

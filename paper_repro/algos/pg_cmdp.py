@@ -3,9 +3,9 @@ i.e. the same Lagrangian as CPPO on a VPG base (one policy-gradient step per epo
 
 from __future__ import annotations
 
+from paper_repro.algos.configs import PGCMDPConfig
 from paper_repro.algos.cppo import CVaRPenaltyMixin
 from paper_repro.algos.vpg import VPG
-from paper_repro.config import PGCMDPConfig
 from paper_repro.envs import EnvSpec
 
 

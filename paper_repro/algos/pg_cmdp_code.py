@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from paper_repro.algos.configs import PGCMDPCodeConfig
 from paper_repro.algos.vpg import VPG
-from paper_repro.config import PGCMDPCodeConfig
 from paper_repro.envs import EnvSpec
 from paper_repro.rollout import Rollout, TrainBatch, estimated_returns, gae_advantages, next_values
 

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from paper_repro.algos.base import Algorithm
-from paper_repro.config import PPOConfig
+from paper_repro.algos.configs import PPOConfig
 from paper_repro.envs import EnvSpec
 from paper_repro.rollout import Rollout, TrainBatch
 

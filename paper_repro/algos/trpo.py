@@ -11,7 +11,7 @@ from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from paper_repro.algos.base import Algorithm
-from paper_repro.config import TRPOConfig
+from paper_repro.algos.configs import TRPOConfig
 from paper_repro.envs import EnvSpec
 from paper_repro.rollout import Rollout, TrainBatch
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from paper_repro.algos.base import Algorithm
-from paper_repro.config import VPGConfig
+from paper_repro.algos.configs import VPGConfig
 from paper_repro.envs import EnvSpec
 from paper_repro.rollout import Rollout, TrainBatch
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from paper_repro.algos import with_role
 from paper_repro.analysis.results import env_family, sorted_envs
 from paper_repro.analysis.stats import (
     MARGIN,
@@ -45,7 +46,7 @@ TARGETS = (
 )  # the paper's method (ours, and the authors' code variant)
 
 
-BASELINES = ("vpg", "trpo", "ppo", "pg-cmdp", "pg-cmdp-code")
+BASELINES = with_role("baseline")  # the paper's baselines, in the registry's order
 
 
 # The paper's Figs. 2, 3 and Appendix C; the mass claim in both mass modes (ours and the

@@ -58,7 +58,7 @@ def dose_table(results: str | os.PathLike, epochs: int = 5, progress: bool = Fal
     :func:`run_dose`'s ``penalised`` for runs of an algorithm with the authors' per-step
     penalty, 0 for every other run (no CVaR term); ``capped`` and ``penalty_over_std`` NaN
     there."""
-    from paper_repro.evaluate import PENALTY_ALGOS
+    from paper_repro.algos import PENALTY_ALGOS
 
     results = Path(results)
     runs = list_runs(results)
@@ -99,7 +99,7 @@ def write_dose_table(
     run's final policy. Resumable: a row is kept while its run's final policy and the epochs are
     unchanged, recomputed otherwise (a retrained folder never keeps an old row); written
     atomically, runs in the order of :func:`list_runs`."""
-    from paper_repro.evaluate import PENALTY_ALGOS
+    from paper_repro.algos import PENALTY_ALGOS
 
     results = Path(results)
     path = results / DOSE_FILE
@@ -158,7 +158,7 @@ def load_dose(results: str | os.PathLike) -> pd.DataFrame:
 def dose_activity(results: str | os.PathLike) -> pd.DataFrame:
     """:func:`load_dose`'s rows of the runs whose algorithm has the authors' penalty (the others
     have dose 0 by construction)."""
-    from paper_repro.evaluate import PENALTY_ALGOS
+    from paper_repro.algos import PENALTY_ALGOS
 
     table = load_dose(results)
     runs = list_runs(results)[["run_dir", "base_algo"]]
@@ -286,7 +286,7 @@ def training_dose(results: str | os.PathLike, final_fraction: float = 0.1) -> pd
     penalty, NaN for a run trained before the column was logged. Columns of
     :data:`DOSE_COLUMNS` (``capped`` and ``penalty_over_std`` NaN: they need fresh epochs,
     :func:`run_dose`)."""
-    from paper_repro.evaluate import PENALTY_ALGOS
+    from paper_repro.algos import PENALTY_ALGOS
 
     results = Path(results)
     runs = list_runs(results)
