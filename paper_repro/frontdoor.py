@@ -31,11 +31,15 @@ from typing import Any
 import pandas as pd
 
 from paper_repro.io import read_table, write_text_atomic
+from paper_repro.studies import load_studies
 
 START = "<!-- findings:start -->"
 END = "<!-- findings:end -->"
-STUDY_FIGURES = "paper-hopper"  # figures/paper-hopper/
-STUDY_SUMMARY = "paper_hopper_summary.json"
+# The study the findings lead with (notebooks/studies.toml's front_door) and its summary file
+# (none outside the repository: then its findings are missing, as its figures would be).
+_FRONT_STUDY = load_studies().front_door
+STUDY_FIGURES = _FRONT_STUDY.profile if _FRONT_STUDY else ""  # figures/<profile>/
+STUDY_SUMMARY = _FRONT_STUDY.summary if _FRONT_STUDY else "(no front-door study)"
 
 
 def study_runs(profile: str = STUDY_FIGURES) -> int:
@@ -582,7 +586,7 @@ def _seed_range(seeds: list[int]) -> str:
 
 
 def study_block(figures_dir: str | os.PathLike) -> str:
-    """The "At the paper's budget: Hopper" findings, from ``figures/paper-hopper/``: how much of
+    """The "At the paper's budget: Hopper" findings, from ``figures/<the front-door study>/``: how much of
     the grid is done, Table 1's Hopper column, the primary verdict in one sentence, each
     secondary family's decided rows, and what the study does to lite's Hopper verdicts."""
     folder = Path(figures_dir) / STUDY_FIGURES
@@ -605,7 +609,7 @@ def study_block(figures_dir: str | os.PathLike) -> str:
         cols = list(activity[0])
         lines += [
             "",
-            "How much the CVaR term acts on the final policies (`results/paper-hopper/dose.csv`:"
+            f"How much the CVaR term acts on the final policies (`results/{STUDY_FIGURES}/dose.csv`:"
             " 5 fresh epochs of each final actor and critic with the run's last nu and lambda;"
             " `paper-repro dose`):",
             "",
@@ -677,7 +681,7 @@ def _study_vs_lite(summary: dict[str, Any]) -> list[str]:
         return []
     lines = [
         "- Lite's Hopper verdicts at this budget (the rows of the study that lite also asked;"
-        " the table: `figures/paper-hopper/paper_hopper_vs_lite.md`):"
+        f" the table: `figures/{STUDY_FIGURES}/{_FRONT_STUDY.own[0]}_vs_lite.md`):"
     ]
     for outcome in LITE_OUTCOMES:
         if outcome in vs:

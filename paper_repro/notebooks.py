@@ -35,6 +35,7 @@ from typing import Any
 
 from paper_repro import robustness_figures
 from paper_repro.runfolder import study_complete
+from paper_repro.studies import load_studies
 
 REPO = Path(__file__).resolve().parent.parent
 NOTEBOOKS = REPO / "notebooks"
@@ -47,38 +48,16 @@ SCRATCH_FIGURES = REPO / "build" / "scratch-figures"  # the notebooks' own figur
 NOTEBOOK_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     name: (robustness_figures.NOTEBOOK, {"figure": name}) for name in robustness_figures.FIGURES
 }
-# notebook -> the profile whose results it reads (its parameter: <prefix>_results_dir).
-STUDY_NOTEBOOKS = {
-    "ablation_discount": "ablation-discount",
-    "cppo_sensitivity": "cppo-sensitivity",
-    "dose_pilot": "dose-pilot",
-}
-# Profiles whose figures the shipped run (`make figures`) also makes, into figures/<profile>/,
-# from their results as they are (they are never swept here: they take many hours, and a
-# partial grid is shown as partial: every title says how many seeds made it), and the
-# notebooks each runs. The ablation notebook reads the profile's own 2 x 2 cells.
-# The notebooks of a study at the paper's budget (figures of the paper's kind, per profile).
-_BUDGET_STUDY_FIGURES = (
-    "fig1_training_curves",
-    "table1_best_returns",
-    "fig2_mass",
-    "fig3_observation_noise",
-    "fig4_fgsm",
-    "fig5_strong_attacks",
-    "multipliers",
-    "compute",
-)
+# Which notebooks draw which study's figures (notebooks/studies.toml, paper_repro.studies): the
+# profiles whose figures the shipped run (`make figures`) also makes, into figures/<profile>/,
+# from their results as they are; the notebooks of one study only; and the notebooks of the
+# main run that read another profile's results (run when those are complete).
+_STUDIES = load_studies()
 PROFILE_FIGURES: dict[str, tuple[str, ...]] = {
-    "paper-hopper": (*_BUDGET_STUDY_FIGURES, "ablation_discount", "paper_hopper"),
-    "dose-hopper": ("fig1_training_curves", "multipliers", "compute", "dose_hopper"),
-    "paper-rest": (*_BUDGET_STUDY_FIGURES, "paper_rest"),
+    name: s.notebooks for name, s in _STUDIES.studies.items()
 }
-# Notebooks that belong to one of those profiles only (not run for the main profile).
-PROFILE_ONLY_NOTEBOOKS = {
-    "paper_hopper": "paper-hopper",
-    "dose_hopper": "dose-hopper",
-    "paper_rest": "paper-rest",
-}
+PROFILE_ONLY_NOTEBOOKS: dict[str, str] = _STUDIES.own_notebooks
+STUDY_NOTEBOOKS: dict[str, str] = _STUDIES.readers
 
 
 def study_results_complete(profile: str, results_root: Path = REPO / "results") -> bool:

@@ -1,0 +1,104 @@
+"""How the studies are drawn: ``notebooks/studies.toml`` read and checked.
+
+A study's profile says what runs (and, pre-registered, how it is analysed); this file says which
+notebooks draw its figures into ``figures/<profile>/``, which of them belong to it alone, which
+study the README's findings lead with, and which notebooks of the main run read another
+profile's results. The library names no profile: :mod:`paper_repro.notebooks`,
+:mod:`paper_repro.frontdoor` and :mod:`paper_repro.report` ask this module.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
+_STUDY_KEYS = {"notebooks", "own", "front_door"}
+
+
+@dataclass(frozen=True)
+class StudyFigures:
+    """One study's figures: ``notebooks`` draw ``figures/<profile>/`` in order; ``own`` are
+    those run for this profile only; ``front_door``: the README's findings lead with it."""
+
+    profile: str
+    notebooks: tuple[str, ...]
+    own: tuple[str, ...] = ()
+    front_door: bool = False
+
+    @property
+    def summary(self) -> str:
+        """The file of ``figures/<profile>/`` that the front door reads: its own notebook's
+        summary."""
+        return f"{self.own[0]}_summary.json"
+
+
+@dataclass(frozen=True)
+class Studies:
+    """All of ``studies.toml``: the studies in file order, and ``readers`` (notebook -> the
+    profile whose results it reads)."""
+
+    studies: dict[str, StudyFigures]
+    readers: dict[str, str]
+
+    @property
+    def own_notebooks(self) -> dict[str, str]:
+        """Notebook -> the study it belongs to alone (not run for the main profile)."""
+        return {nb: s.profile for s in self.studies.values() for nb in s.own}
+
+    @property
+    def front_door(self) -> StudyFigures | None:
+        """The study the README's findings lead with (None: no study has front_door = true)."""
+        return next((s for s in self.studies.values() if s.front_door), None)
+
+
+def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
+    """Check and build :class:`Studies` from the parsed TOML ``data``; a ValueError says what is
+    wrong and where."""
+    unknown = sorted(set(data) - {"studies", "readers"})
+    if unknown:
+        raise ValueError(f"{where}: unknown table(s) {unknown}; allowed: studies, readers")
+    studies = {}
+    for profile, spec in data.get("studies", {}).items():
+        at = f"{where} [studies.{profile}]"
+        if not isinstance(spec, dict):
+            raise ValueError(f"{at}: must be a table")
+        if bad := sorted(set(spec) - _STUDY_KEYS):
+            raise ValueError(
+                f"{at}: unknown key(s) {bad}; allowed: {', '.join(sorted(_STUDY_KEYS))}"
+            )
+        notebooks = spec.get("notebooks")
+        if not notebooks or not all(isinstance(n, str) for n in notebooks):
+            raise ValueError(f"{at}: notebooks must be a non-empty list of notebook names")
+        own = spec.get("own", [])
+        if not isinstance(own, list) or not set(own) <= set(notebooks):
+            raise ValueError(f"{at}: own must list notebooks of its notebooks; got {own!r}")
+        front = spec.get("front_door", False)
+        if not isinstance(front, bool) or (front and not own):
+            raise ValueError(f"{at}: front_door must be true or false, and needs an own notebook")
+        studies[profile] = StudyFigures(profile, tuple(notebooks), tuple(own), front)
+    if sum(s.front_door for s in studies.values()) > 1:
+        raise ValueError(f"{where}: front_door is true for more than one study")
+    claimed = [nb for s in studies.values() for nb in s.own]
+    if len(claimed) != len(set(claimed)):
+        raise ValueError(f"{where}: a notebook is the own notebook of two studies: {claimed}")
+    readers = data.get("readers", {})
+    if not all(isinstance(v, str) for v in readers.values()):
+        raise ValueError(f"{where} [readers]: each value must be a profile name")
+    return Studies(studies, dict(readers))
+
+
+def load_studies(path: str | Path = STUDIES_FILE) -> Studies:
+    """The studies of ``path``; none where there is no such file (a wheel installed outside the
+    repository has no notebooks either)."""
+    path = Path(path)
+    if not path.is_file():
+        return Studies({}, {})
+    with path.open("rb") as fh:
+        try:
+            data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{path.name}: not valid TOML ({err})") from None
+    return parse_studies(data, path.name)

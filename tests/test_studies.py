@@ -1,0 +1,106 @@
+"""notebooks/studies.toml: which notebooks draw which study's figures, read and checked; every
+name in it is a real notebook run and a real profile, and a new study there is picked up."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from paper_repro.notebooks import notebook_runs
+from paper_repro.profiles import available_profiles
+from paper_repro.studies import STUDIES_FILE, load_studies, parse_studies
+
+PACKAGE = Path(__file__).resolve().parent.parent / "paper_repro"
+
+
+def test_the_shipped_file_names_real_notebooks_and_real_profiles():
+    studies = load_studies()
+    runs = {r.name for r in notebook_runs()}
+    profiles = set(available_profiles())
+    assert studies.studies and studies.readers
+    for name, s in studies.studies.items():
+        assert name in profiles, name
+        assert set(s.notebooks) <= runs, (name, set(s.notebooks) - runs)
+        assert set(s.own) <= set(s.notebooks)
+    for notebook, profile in studies.readers.items():
+        assert notebook in runs and profile in profiles, (notebook, profile)
+    front = studies.front_door
+    assert front is not None and front.summary == f"{front.own[0]}_summary.json"
+
+
+def test_a_new_study_in_the_file_reaches_the_figures_run_and_the_front_door(tmp_path):
+    text = STUDIES_FILE.read_text().replace("front_door = true\n", "")
+    text += '\n[studies.my-study]\nnotebooks = ["compute", "my_study"]\nown = ["my_study"]\n'
+    text += "front_door = true\n"
+    path = tmp_path / "studies.toml"
+    path.write_text(text)
+    studies = load_studies(path)
+    assert studies.studies["my-study"].notebooks == ("compute", "my_study")
+    assert studies.own_notebooks["my_study"] == "my-study"
+    assert studies.front_door.profile == "my-study"
+    assert studies.front_door.summary == "my_study_summary.json"
+    assert list(studies.studies)[-1] == "my-study"  # file order is the figures run's order
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"study": {}}, r"unknown table\(s\) \['study'\]"),
+        ({"studies": {"a": {"notebooks": []}}}, "notebooks must be a non-empty list"),
+        ({"studies": {"a": {"notebooks": ["x"], "own": ["y"]}}}, "own must list notebooks of"),
+        (
+            {"studies": {"a": {"notebooks": ["x"], "colour": "red"}}},
+            r"unknown key\(s\) \['colour'\]",
+        ),
+        ({"studies": {"a": {"notebooks": ["x"], "front_door": True}}}, "needs an own notebook"),
+        (
+            {"studies": {k: {"notebooks": [k], "own": [k], "front_door": True} for k in "ab"}},
+            "more than one study",
+        ),
+        (
+            {"studies": {k: {"notebooks": ["x"], "own": ["x"]} for k in "ab"}},
+            "own notebook of two studies",
+        ),
+        ({"readers": {"nb": 3}}, "each value must be a profile name"),
+    ],
+)
+def test_a_bad_file_says_what_is_wrong(data, message):
+    with pytest.raises(ValueError, match=message):
+        parse_studies(data)
+
+
+def test_no_file_means_no_studies(tmp_path):
+    studies = load_studies(tmp_path / "absent.toml")
+    assert studies.studies == {} and studies.front_door is None
+    (tmp_path / "bad.toml").write_text("[studies\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_studies(tmp_path / "bad.toml")
+
+
+# Profile names that are also other things: "paper" is the word for the paper's own numbers,
+# "smoke" the default profile of the CLI and the notebooks, "lite" the label of lite's column
+# beside a study's in the five-task Table 1.
+_ALSO_WORDS = {"paper", "smoke", "lite"}
+
+
+def _profile_names_in(source: str, names: set[str]) -> list[int]:
+    """Lines of ``source`` holding a string constant that is exactly one of ``names``."""
+    return [
+        n.lineno
+        for n in ast.walk(ast.parse(source))
+        if isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value in names
+    ]
+
+
+def test_no_library_module_names_a_study_profile():
+    names = set(available_profiles()) - _ALSO_WORDS
+    assert {"paper-hopper", "dose-hopper", "lite"} - _ALSO_WORDS <= names
+    offenders = [
+        f"{p.relative_to(PACKAGE.parent)}:{line}"
+        for p in sorted(PACKAGE.rglob("*.py"))
+        for line in _profile_names_in(p.read_text(), names)
+    ]
+    assert not offenders, offenders
+    assert _profile_names_in('STUDY = "dose-hopper"\nx = "dose"', names) == [1]
