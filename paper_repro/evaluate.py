@@ -472,7 +472,30 @@ def evaluate_runs(
     run_dirs = [str(r) for r in run_dirs]
     if not run_dirs:
         raise ValueError("no run folders given")
-    # Validate everything before the first episode: a bad run folder should not surface hours in.
+    agents, plans = _load_plans(run_dirs, disturbance, levels, policy)
+    out_path = Path(out) if out is not None else None
+    with _table_lock(out_path):
+        return _evaluate_locked(
+            plans,
+            agents,
+            disturbance,
+            episodes,
+            deterministic,
+            policy,
+            alpha,
+            seed,
+            out_path,
+            progress,
+            _default_root(root, out_path),
+        )
+
+
+def _load_plans(
+    run_dirs: list[str], disturbance: str, levels: list[float] | None, policy: str
+) -> tuple[dict, list[tuple[str, list[float]]]]:
+    """Each run's agent and identity, and its levels (``levels``, or its env's default grid).
+    Everything is validated before the first episode: a bad run folder should not surface
+    hours in."""
     agents = {}
     plans: list[tuple[str, list[float]]] = []
     for r in run_dirs:
@@ -492,22 +515,7 @@ def evaluate_runs(
             else [float(x) for x in default_levels(disturbance, cfg.env_id)]
         )
         plans.append((r, lv))
-
-    out_path = Path(out) if out is not None else None
-    with _table_lock(out_path):
-        return _evaluate_locked(
-            plans,
-            agents,
-            disturbance,
-            episodes,
-            deterministic,
-            policy,
-            alpha,
-            seed,
-            out_path,
-            progress,
-            _default_root(root, out_path),
-        )
+    return agents, plans
 
 
 def _default_root(root: str | Path | None, out: Path | None) -> Path:
@@ -528,6 +536,46 @@ def _table_lock(out: Path | None) -> Iterator[None]:
         yield
 
 
+def _reusable_rows(
+    out_path: Path | None,
+    plans: list[tuple[str, list[float]]],
+    agents: dict,
+    policy: str,
+    root: Path,
+) -> tuple[list[dict], dict[tuple, dict]]:
+    """The rows of ``out_path`` this call keeps (all of them, to be written back) and those it
+    may reuse by row key. Rows of this call's runs computed from other files than the folders
+    hold now are dropped; a row stored twice (by an older version) counts once."""
+    all_rows = _read_existing(out_path) if out_path is not None else []
+    current = {(_resolve_run(r, root), policy): agents[r][3] for r, _ in plans}
+    all_rows = [
+        row
+        for row in all_rows
+        if (ident := current.get((_resolve_run(row["run_dir"], root), str(row["policy"])))) is None
+        or _same_identity(row, ident)
+    ]
+    done: dict[tuple, dict] = {}
+    for row in all_rows:
+        done.setdefault(_row_key(row, root), row)
+    if len(done) < len(all_rows):
+        all_rows = list(done.values())
+    return all_rows, done
+
+
+def _level_row(base: dict, ident: dict, batch: EpisodeBatch, env: gym.Env) -> dict:
+    """One table row (:data:`COLUMNS`): what was asked (``base``), the torso mass of a mass
+    level, the returns' summary and the run's identity."""
+    row = dict(base)
+    row["torso_mass"] = (
+        float(base["level"]) * original_torso_mass(env)
+        if get_disturbance(base["disturbance"]).is_mass
+        else math.nan
+    )
+    row.update(return_summary(batch.returns, batch.lengths, base["alpha"]))
+    row.update(ident)
+    return {c: row.get(c) for c in COLUMNS}
+
+
 def _evaluate_locked(
     plans: list[tuple[str, list[float]]],
     agents: dict,
@@ -541,20 +589,7 @@ def _evaluate_locked(
     progress: bool,
     root: Path,
 ) -> pd.DataFrame:
-    all_rows = _read_existing(out_path) if out_path is not None else []
-    # Rows of this call's runs computed from other files than the folders hold now: dropped.
-    current = {(_resolve_run(r, root), policy): agents[r][3] for r, _ in plans}
-    all_rows = [
-        row
-        for row in all_rows
-        if (ident := current.get((_resolve_run(row["run_dir"], root), str(row["policy"])))) is None
-        or _same_identity(row, ident)
-    ]
-    done: dict[tuple, dict] = {}
-    for row in all_rows:  # a row stored twice (by an older version) counts once
-        done.setdefault(_row_key(row, root), row)
-    if len(done) < len(all_rows):
-        all_rows = list(done.values())
+    all_rows, done = _reusable_rows(out_path, plans, agents, policy, root)
     total = sum(len(lv) for _, lv in plans)
     bar = None
     if progress:
@@ -595,15 +630,7 @@ def _evaluate_locked(
                     batch = run_episodes(
                         actor, critic, envs, disturbance, float(level), seed, deterministic
                     )
-                    row = dict(base)
-                    row["torso_mass"] = (
-                        float(level) * original_torso_mass(envs[0])
-                        if get_disturbance(disturbance).is_mass
-                        else math.nan
-                    )
-                    row.update(return_summary(batch.returns, batch.lengths, alpha))
-                    row.update(ident)
-                    row = {c: row.get(c) for c in COLUMNS}
+                    row = _level_row(base, ident, batch, envs[0])
                     result.append(row)
                     all_rows.append(row)
                     done[key] = row

@@ -98,9 +98,7 @@ LONG_FUNCTIONS = {
     "theory/cvar_dual.py:check_cvar_lp": 101,
     "batched.py:fit_values": 93,
     "theory/transition.py:check_theorem1": 92,
-    "evaluate.py:_evaluate_locked": 91,
     "rollout.py:collect_rollouts": 84,
-    "evaluate.py:evaluate_runs": 82,
 }
 
 
