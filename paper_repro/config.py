@@ -13,7 +13,7 @@ import difflib
 import math
 import types
 import typing
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from typing import Any
 
 from paper_repro.algos import CONFIGS, cvar_algos
@@ -104,11 +104,36 @@ def _unknown_key_hint(algo: str, key: str, fields: Collection[str]) -> str:
     return f"{key}{did_you_mean(key, fields)}"
 
 
+# Fields renamed since runs were first written (old -> new): ``lam`` was both GAE's lambda and,
+# in progress.csv, the Lagrange multiplier, and the authors'-code configs named lambda's step
+# and start unlike the others. Older config.json files and overrides keep working.
+RENAMED_FIELDS = {
+    "lam": "gae_lambda",
+    "lam_lr": "lambda_lr",
+    "lam_start": "lambda_init",
+    "lam_min": "lambda_min",
+    "lam_max": "lambda_max",
+}
+
+
+def current_names(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` (config fields, as in a config.json or overrides) with older field names
+    (:data:`RENAMED_FIELDS`) replaced by today's; a ValueError if both names are given."""
+    out = {}
+    for key, value in values.items():
+        new = RENAMED_FIELDS.get(key, key)
+        if new in out or (new != key and new in values):
+            raise ValueError(f"{key} is the older name of {new}; give one of them, not both")
+        out[new] = value
+    return out
+
+
 def make_config(algo: str, overrides: dict[str, Any] | None = None) -> BaseConfig:
-    """Build and validate the config of ``algo`` with ``overrides`` (field name -> value)."""
+    """Build and validate the config of ``algo`` with ``overrides`` (field name -> value; the
+    older names of :data:`RENAMED_FIELDS` are accepted)."""
     check_algorithm(algo)
     cls = CONFIGS[algo]
-    overrides = dict(overrides or {})
+    overrides = current_names(overrides or {})
     overrides.pop("algo", None)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(overrides) - set(fields))
@@ -179,8 +204,8 @@ def validate(cfg: BaseConfig) -> None:
         )
     if not 0.0 <= cfg.gamma < 1.0:
         raise ValueError(f"gamma must be in [0, 1); got {cfg.gamma}")
-    if not 0.0 <= cfg.lam <= 1.0:
-        raise ValueError(f"lam must be in [0, 1]; got {cfg.lam}")
+    if not 0.0 <= cfg.gae_lambda <= 1.0:
+        raise ValueError(f"gae_lambda must be in [0, 1]; got {cfg.gae_lambda}")
     if not cfg.hidden or any(h <= 0 for h in cfg.hidden):
         raise ValueError(f"hidden must be positive layer sizes; got {cfg.hidden}")
     if cfg.env_backend not in ("auto", "gymnasium", "threaded"):
@@ -200,7 +225,6 @@ def validate(cfg: BaseConfig) -> None:
         "backtrack_coeff",
         "eta_lr",
         "lambda_lr",
-        "lam_lr",
         "nu_lr",
     ):
         if hasattr(cfg, name) and getattr(cfg, name) <= 0:
@@ -223,9 +247,10 @@ def validate(cfg: BaseConfig) -> None:
             )
         if cfg.eta_rule not in ("gradient", "quantile"):
             raise ValueError(f"eta_rule must be 'gradient' or 'quantile'; got {cfg.eta_rule!r}")
-    if isinstance(cfg, PGCMDPCodeConfig) and not 0 < cfg.lam_min <= cfg.lam_max:
+    if isinstance(cfg, PGCMDPCodeConfig) and not 0 < cfg.lambda_min <= cfg.lambda_max:
         raise ValueError(
-            f"need 0 < lam_min <= lam_max; got lam_min {cfg.lam_min}, lam_max {cfg.lam_max}"
+            f"need 0 < lambda_min <= lambda_max; got lambda_min {cfg.lambda_min}, "
+            f"lambda_max {cfg.lambda_max}"
         )
 
 
@@ -259,6 +284,7 @@ def config_differences(
     field's default there (so older run folders stay comparable: eta_rule, penalty_normalization,
     registered_max_ep_len). Fields in ``ignore`` are not compared.
     """
+    stored = current_names(stored)
     new = config_to_dict(cfg)
     defaults = config_to_dict(type(cfg)())
     return sorted(

@@ -177,3 +177,43 @@ def test_the_dispatch_check_catches_a_comparison():
         'if cfg.algo == "cppo-code":\n    pass\nok = algo in ("ppo", "x")\nno = a == "b"'
     )
     assert len(_dispatches(tree)) == 2
+
+
+# -- config field names: one name per concept, older names still read ---------------------------
+def test_older_field_names_are_read_as_todays_and_both_at_once_is_an_error():
+    from paper_repro.config import RENAMED_FIELDS, config_differences
+
+    cfg = make_config(
+        "pg-cmdp-code", {"lam": 0.9, "lam_lr": 0.01, "lam_start": 0.2, "lam_max": 0.5}
+    )
+    assert (cfg.gae_lambda, cfg.lambda_lr, cfg.lambda_init, cfg.lambda_max) == (0.9, 0.01, 0.2, 0.5)
+    with pytest.raises(ValueError, match="lam is the older name of gae_lambda"):
+        make_config("ppo", {"lam": 0.9, "gae_lambda": 0.9})
+    with pytest.raises(ValueError, match="lam_start is the older name of lambda_init"):
+        make_config("cppo-code", {"lambda_init": 1.0, "lam_start": 1.0})
+    # every old name is gone from the configs, every new one is a field of some config
+    fields = {f.name for c in algos.CONFIGS.values() for f in dataclasses.fields(c)}
+    assert not set(RENAMED_FIELDS) & fields and set(RENAMED_FIELDS.values()) <= fields
+    # a config.json written before the rename: read as today's, and no difference on resume
+    old = dataclasses.asdict(make_config("cppo-code", {"env_id": "Hopper-v5"}))
+    old["hidden"] = list(old["hidden"])
+    for before, now in (
+        ("lam", "gae_lambda"),
+        ("lam_lr", "lambda_lr"),
+        ("lam_start", "lambda_init"),
+    ):
+        old[before] = old.pop(now)
+    again = config_from_dict(old)
+    assert again.gae_lambda == 0.97 and again.lambda_init == 0.5
+    assert config_differences(old, again) == []
+    assert config_differences({**old, "lam": 0.5}, again) == ["gae_lambda"]
+
+
+def test_a_shipped_run_written_with_the_older_names_loads():
+    shipped = sorted(Path(PACKAGE.parent, "results", "lite", "runs").glob("*/Hopper-v5/seed0"))
+    assert shipped, "lite's shipped runs"
+    for run in shipped:
+        stored = read_json(run / runfolder.CONFIG)
+        assert "lam" in stored  # written before the rename
+        cfg = config_from_dict(stored)
+        assert cfg.gae_lambda == stored["lam"]

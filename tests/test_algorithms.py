@@ -635,7 +635,7 @@ def test_pg_cmdp_code_shifted_baseline_advantages_by_hand():
     from paper_repro.algos.pg_cmdp_code import shifted_baseline
     from paper_repro.rollout import Rollout, gae_advantages, next_values
 
-    cfg = make_config("pg-cmdp-code", {"gamma": 0.9, "lam": 0.5})
+    cfg = make_config("pg-cmdp-code", {"gamma": 0.9, "gae_lambda": 0.5})
     assert (cfg.delay, cfg.nu_delay, cfg.beta) == (0.8, 0.8, 0.0)  # the authors' run settings
     rew = np.array([[1.0, 2.0, 3.0, 4.0, 5.0]])
     val = np.array([[10.0, 9.0, 8.0, 7.0, 6.0]])
@@ -680,7 +680,7 @@ def test_pg_cmdp_code_multiplier_updates_by_hand():
     from paper_repro.algos.pg_cmdp_code import PGCMDPCode, end_of_epoch_multipliers
     from paper_repro.envs import EnvSpec
 
-    cfg = make_config("pg-cmdp-code", {"nu_start": 5.0, "lam_start": 0.05})
+    cfg = make_config("pg-cmdp-code", {"nu_start": 5.0, "lambda_init": 0.05})
     algo = PGCMDPCode(cfg, EnvSpec(1, 1, np.array([-1.0]), np.array([1.0]), None))
     algo.begin_epoch(None)
     assert algo.nu == 5.0 + 1e-3 * 0.05

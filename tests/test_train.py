@@ -378,7 +378,7 @@ def test_cppo_code_with_its_penalty_off_is_ppo_bit_for_bit(tmp_path):
         seed=4,
         total_steps=800 * 4,
         out=tmp_path / "on",
-        overrides={**common, "delay": 1.0, "nu_start": 1e4, "lam_start": 5.0},
+        overrides={**common, "delay": 1.0, "nu_start": 1e4, "lambda_init": 5.0},
         progress_bar=False,
     )
     on = comparable_progress(read_progress(tmp_path / "on" / "progress.csv"))

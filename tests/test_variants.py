@@ -22,14 +22,14 @@ def with_variants(**changes) -> dict:
 
 
 def test_a_variant_is_its_algorithm_with_its_overrides_under_its_own_name():
-    prof = parse_profile(with_variants(algo_overrides={"ppo-g999": {"lam": 0.9}}))
+    prof = parse_profile(with_variants(algo_overrides={"ppo-g999": {"gae_lambda": 0.9}}))
     jobs = {j.key: j for j in prof.jobs()}
     assert set(jobs) == {"ppo/Hopper-v5/seed0", "ppo-g999/Hopper-v5/seed0"}
     v = jobs["ppo-g999/Hopper-v5/seed0"]
     assert (v.algo, v.label) == ("ppo", "ppo-g999")
     assert v.run_dir("res").as_posix() == "res/runs/ppo-g999/Hopper-v5/seed0"
     # Layered: profile overrides, then the variant's, then algo_overrides of its name.
-    assert v.overrides["gamma"] == 0.999 and v.overrides["lam"] == 0.9
+    assert v.overrides["gamma"] == 0.999 and v.overrides["gae_lambda"] == 0.9
     assert v.overrides["steps_per_epoch"] == 400
     plain = jobs["ppo/Hopper-v5/seed0"]
     assert "gamma" not in plain.overrides and plain.label == "ppo"

@@ -45,7 +45,7 @@ class Algorithm:
             next_values(rollout),
             rollout.end,
             self.cfg.gamma,
-            self.cfg.lam,
+            self.cfg.gae_lambda,
         )
 
     def begin_epoch(self, rollout: Rollout) -> None:

@@ -35,7 +35,7 @@ class BaseConfig:
     # another value (None: max_ep_len is the registered limit, or the env has none).
     registered_max_ep_len: int | None = None
     gamma: float = 0.99  # discount
-    lam: float = 0.97  # GAE lambda
+    gae_lambda: float = 0.97  # GAE lambda (SpinningUp's lam; older config.json files say lam)
     vf_lr: float = 1e-3  # critic Adam learning rate
     train_v_iters: int = 80  # full-batch critic steps per epoch (always all of them)
     hidden: tuple[int, ...] = (64, 32)  # hidden layer sizes of actor and critic (separate nets)
@@ -132,13 +132,14 @@ class PGCMDPCodeConfig(VPGConfig):
     alpha: float = 0.9
     beta: float = 0.0  # target of nu
     nu_lr: float = 1e-3
-    lam_lr: float = 1e-3
+    lambda_lr: float = 1e-3  # the multiplier's step (the authors' code: lam_lr)
     nu_start: float = 0.0
-    lam_start: float = 0.5
+    lambda_init: float = 0.5  # (the authors' code: lam_start)
     nu_delay: float = 0.8  # nu <- nu_delay * mean(estimated returns) - ... at each epoch end
     delay: float = 0.8  # scale of the baseline shift (the code's default 1.0; its runs use 0.8)
-    lam_min: float = 0.001  # lambda clipped to [lam_min, lam_max] at each epoch end
-    lam_max: float = 0.1
+    # lambda clipped to [lambda_min, lambda_max] at each epoch end (the code's lam_min, lam_max)
+    lambda_min: float = 0.001
+    lambda_max: float = 0.1
 
 
 # The authors' per-environment settings for their CPPO code (docs/sources.md, "Per-environment
@@ -175,9 +176,9 @@ class CPPOCodeConfig(PPOConfig):
     algo: str = "cppo-code"
     alpha: float = 0.9
     beta: float = 2800.0  # target of nu
-    lam_lr: float = 1e-3
+    lambda_lr: float = 1e-3  # the multiplier's step (the authors' code: lam_lr)
     nu_start: float = 0.0
-    lam_start: float = 0.5
+    lambda_init: float = 0.5  # (the authors' code: lam_start)
     nu_delay: float = 0.8  # nu = nu_delay * mean(estimated returns) at each epoch end
     delay: float = 1.0  # scale of the per-step penalty
     cvar_clip_ratio: float = 0.05  # penalty capped at |V(s_t)| * cvar_clip_ratio

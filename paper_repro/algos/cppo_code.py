@@ -3,7 +3,7 @@
 Instead of a trajectory-level term, a per-step penalty is subtracted from the GAE advantages:
 
     est_t = (undiscounted return of the path before r_t) + V(s_t)
-    start of epoch:  lam <- lam + lam_lr * (beta - nu)               (no projection to >= 0)
+    start of epoch:  lam <- lam + lambda_lr * (beta - nu)            (no projection to >= 0)
     u_t = delay * lam / (1 - alpha) * (nu - est_t)   if est_t < nu, else 0
     u_t <- min(u_t, |V(s_t)| * cvar_clip_ratio)
     A_t <- A_t - u_t, then the usual normalisation and the unchanged PPO-clip loss
@@ -59,7 +59,7 @@ class CPPOCode(PPO):
     def __init__(self, cfg: CPPOCodeConfig, spec: EnvSpec):
         super().__init__(cfg, spec)
         self.nu = float(cfg.nu_start)
-        self.lam = float(cfg.lam_start)
+        self.lam = float(cfg.lambda_init)
 
     def advantages(self, rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
         adv, ret = super().advantages(rollout)
@@ -72,7 +72,7 @@ class CPPOCode(PPO):
         return adv - u, ret
 
     def begin_epoch(self, rollout: Rollout) -> None:
-        self.lam += self.cfg.lam_lr * (
+        self.lam += self.cfg.lambda_lr * (
             self.cfg.beta - self.nu
         )  # start of epoch, before the penalty
 

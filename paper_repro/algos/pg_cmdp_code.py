@@ -6,13 +6,13 @@ estimated return falls below nu (``est_t`` as in ``cppo-code``):
 
     est_t = (undiscounted return of the path before r_t) + V(s_t)
     start of epoch:  nu  <- nu + nu_lr * lam
-                     lam <- lam + lam_lr * (beta - nu)                 (not clipped here)
+                     lam <- lam + lambda_lr * (beta - nu)              (not clipped here)
     b_t = V(s_t) - delay * lam / (1 - alpha) * (nu - est_t)   if est_t < nu, else V(s_t)
     A_t = GAE(lambda) with b in place of V inside each path; path ends bootstrap with the
           critic's V (unshifted), and the value targets (rewards-to-go) are unchanged
     end of epoch:    nu  <- nu_delay * mean_t est_t - nu_lr * lam * (#bad / #steps) / (1 - alpha)
-                     lam <- clip(lam + lam_lr * mean_{bad t} est_t / (1 - alpha),
-                                 lam_min, lam_max)
+                     lam <- clip(lam + lambda_lr * mean_{bad t} est_t / (1 - alpha),
+                                 lambda_min, lambda_max)
                      (bad: est_t < nu; the mean over bad steps is 0 if there are none)
 
 Raising the baseline lowers the advantages: ``b_t < V(s_t)`` on bad steps (for lam > 0) raises
@@ -48,8 +48,8 @@ def end_of_epoch_multipliers(
     bad = est < nu
     bad_mean = float(est[bad].mean()) if bad.any() else 0.0
     new_nu = cfg.nu_delay * float(est.mean()) - cfg.nu_lr * lam * float(bad.mean()) / (1.0 - a)
-    new_lam = lam + cfg.lam_lr * bad_mean / (1.0 - a)
-    return new_nu, float(np.clip(new_lam, cfg.lam_min, cfg.lam_max))
+    new_lam = lam + cfg.lambda_lr * bad_mean / (1.0 - a)
+    return new_nu, float(np.clip(new_lam, cfg.lambda_min, cfg.lambda_max))
 
 
 class PGCMDPCode(VPG):
@@ -58,11 +58,11 @@ class PGCMDPCode(VPG):
     def __init__(self, cfg: PGCMDPCodeConfig, spec: EnvSpec):
         super().__init__(cfg, spec)
         self.nu = float(cfg.nu_start)
-        self.lam = float(cfg.lam_start)
+        self.lam = float(cfg.lambda_init)
 
     def begin_epoch(self, rollout: Rollout) -> None:
         self.nu += self.cfg.nu_lr * self.lam
-        self.lam += self.cfg.lam_lr * (self.cfg.beta - self.nu)
+        self.lam += self.cfg.lambda_lr * (self.cfg.beta - self.nu)
 
     def advantages(self, rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
         est = estimated_returns(rollout)
@@ -73,7 +73,7 @@ class PGCMDPCode(VPG):
             next_values(rollout, base),
             rollout.end,
             self.cfg.gamma,
-            self.cfg.lam,
+            self.cfg.gae_lambda,
         )
         self._est = est
         return adv, ret
