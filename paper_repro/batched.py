@@ -27,23 +27,19 @@ def _layers(critic: nn.Module) -> list[nn.Linear]:
     return [m for m in critic.v_net if isinstance(m, nn.Linear)]
 
 
-def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[dict[str, float]]:
-    """Fit every algorithm's critic on its batch, all at once; returns each run's loss stats
-    (``loss_v``: mean over the iterations, ``loss_v_last``), as ``Algorithm.fit_value`` does."""
-    if len(algorithms) != len(batches) or not algorithms:
-        raise ValueError("one batch per algorithm, and at least one")
-    cfg = algorithms[0].cfg
-    if cfg.activation not in ("tanh", "relu"):
-        raise ValueError(f"the batched critic fit supports tanh and relu; got {cfg.activation!r}")
+def _stacked_state(
+    algorithms: list[Algorithm],
+) -> tuple[
+    list[torch.Tensor], list[list[torch.Tensor]], list[tuple[torch.Tensor, torch.Tensor]], float
+]:
+    """The critics' parameters stacked over runs (weights (K, out, in), biases (K, out)), the
+    runs' own parameters behind each, their Adam moments stacked alike, and the Adam step
+    count they share."""
     optims = [a.v_optim for a in algorithms]
-    group = optims[0].param_groups[0]
-    lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
     per_run = [_layers(a.critic) for a in algorithms]
-    n_layers = len(per_run[0])
-    # Stacked weights (K, out, in) and biases (K, out), and their Adam moments.
     params: list[torch.Tensor] = []
     owners: list[list[torch.Tensor]] = []  # the runs' own parameters behind each stacked one
-    for j in range(n_layers):
+    for j in range(len(per_run[0])):
         for attr in ("weight", "bias"):
             ps = [getattr(layers[j], attr) for layers in per_run]
             owners.append(ps)
@@ -65,7 +61,41 @@ def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[d
             f"the critics' Adam step counts differ ({sorted(steps)}): a seed group fits runs that "
             "are at the same epoch"
         )
-    step = steps.pop()
+    return params, owners, moments, steps.pop()
+
+
+def _write_back(
+    params: list[torch.Tensor],
+    moments: list[tuple[torch.Tensor, torch.Tensor]],
+    owners: list[list[torch.Tensor]],
+    optims: list[torch.optim.Optimizer],
+    step: float,
+) -> None:
+    """The fitted stacked parameters and moments back into every run's critic and optimiser."""
+    with torch.no_grad():
+        for stacked, (m, v), ps in zip(params, moments, owners, strict=True):
+            for k, (p, opt) in enumerate(zip(ps, optims, strict=True)):
+                p.copy_(stacked[k])
+                opt.state[p] = {
+                    "step": torch.tensor(float(step)),
+                    "exp_avg": m[k].clone(),
+                    "exp_avg_sq": v[k].clone(),
+                }
+
+
+def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[dict[str, float]]:
+    """Fit every algorithm's critic on its batch, all at once; returns each run's loss stats
+    (``loss_v``: mean over the iterations, ``loss_v_last``), as ``Algorithm.fit_value`` does."""
+    if len(algorithms) != len(batches) or not algorithms:
+        raise ValueError("one batch per algorithm, and at least one")
+    cfg = algorithms[0].cfg
+    if cfg.activation not in ("tanh", "relu"):
+        raise ValueError(f"the batched critic fit supports tanh and relu; got {cfg.activation!r}")
+    optims = [a.v_optim for a in algorithms]
+    group = optims[0].param_groups[0]
+    lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
+    params, owners, moments, step = _stacked_state(algorithms)
+    n_layers = len(params) // 2
     x = torch.stack([b.obs for b in batches])  # (K, N, obs)
     target = torch.stack([b.ret for b in batches])  # (K, N)
     n = x.shape[1]
@@ -105,16 +135,7 @@ def fit_values(algorithms: list[Algorithm], batches: list[TrainBatch]) -> list[d
             v.mul_(beta2).addcmul_(gr, gr, value=1 - beta2)
             denom = (v.sqrt() / bias2_sqrt).add_(eps)
             p.addcdiv_(m, denom, value=-step_size)
-    # Back into every run's critic and optimiser.
-    with torch.no_grad():
-        for stacked, (m, v), ps in zip(params, moments, owners, strict=True):
-            for k, (p, opt) in enumerate(zip(ps, optims, strict=True)):
-                p.copy_(stacked[k])
-                opt.state[p] = {
-                    "step": torch.tensor(float(step)),
-                    "exp_avg": m[k].clone(),
-                    "exp_avg_sq": v[k].clone(),
-                }
+    _write_back(params, moments, owners, optims, step)
     history = torch.stack(losses).tolist()  # (iters, K) python floats, as fit_value logs them
     return [
         {"loss_v": float(np.mean([h[k] for h in history])), "loss_v_last": history[-1][k]}

@@ -96,7 +96,6 @@ LONG_FUNCTIONS = {
     "theory/observation.py:check_theorem2": 163,
     "theory/gradients.py:check_lagrangian_gradients": 108,
     "theory/cvar_dual.py:check_cvar_lp": 101,
-    "batched.py:fit_values": 93,
     "theory/transition.py:check_theorem1": 92,
     "rollout.py:collect_rollouts": 84,
 }
