@@ -19,35 +19,25 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from paper_repro.algos import LABELS  # noqa: E402
+from paper_repro.algos import COLORS, LABELS  # noqa: E402
 from paper_repro.analysis.results import undisturbed_level  # noqa: E402
 from paper_repro.analysis.tables import paper_mass  # noqa: E402
 from paper_repro.disturbances import is_mass  # noqa: E402
 from paper_repro.io import atomic_write, write_table_atomic  # noqa: E402
+from paper_repro.studies import load_studies  # noqa: E402
 
-# One palette: fixed colours and labels per algorithm and named variant, the same in every figure
-# (a variant is drawn in a shade of its algorithm's colour).
+# One palette: fixed colours and labels per algorithm (the registry's) and named variant
+# (notebooks/studies.toml), the same in every figure, in the order of tables and legends.
+_STUDIES = load_studies()
+_VARIANTS = _STUDIES.variants
 ALGO_COLORS = {
-    "vpg": "#7f7f7f",
-    "trpo": "#1f77b4",
-    "ppo": "#2ca02c",
-    "ppo-gamma0.999": "#17becf",  # teal: PPO's other discount, apart from its green
-    "pg-cmdp": "#9467bd",
-    "pg-cmdp-code": "#c5b0d5",
-    "cppo": "#d62728",
-    "cppo-tuned": "#8c1a1a",
-    "cppo-code": "#ff7f0e",
-    "cppo-code-gamma0.99": "#8c564b",  # brown: the authors' CPPO at the other discount
-    "cppo-code-bug": "#e377c2",
+    n: _VARIANTS[n].color if n in _VARIANTS else COLORS[n]
+    for n in _STUDIES.display_order()
+    if n in _VARIANTS or COLORS[n]
 }
-# The algorithms' labels are the registry's; the named variants' are these.
-_VARIANT_LABELS = {
-    "ppo-gamma0.999": "PPO, γ 0.999",
-    "cppo-tuned": "CPPO, tuned",
-    "cppo-code-gamma0.99": "CPPO (authors' code), γ 0.99",
-    "cppo-code-bug": "CPPO (authors' code, whole-buffer bug)",
+ALGO_LABELS = {
+    n: _VARIANTS[n].label if n in _VARIANTS else LABELS[n] for n in _STUDIES.display_order()
 }
-ALGO_LABELS = {name: LABELS.get(name) or _VARIANT_LABELS[name] for name in ALGO_COLORS}
 # Labels without a fixed colour (other variants) get one of these, by a stable hash of the name.
 _FALLBACK_COLORS = ("#bcbd22", "#393b79", "#637939", "#843c39", "#5254a3", "#8ca252", "#ad494a")
 

@@ -2,20 +2,24 @@
 
 A study's profile says what runs (and, pre-registered, how it is analysed); this file says which
 notebooks draw its figures into ``figures/<profile>/``, which of them belong to it alone, which
-study the README's findings lead with, and which notebooks of the main run read another
-profile's results. The library names no profile: :mod:`paper_repro.notebooks`,
+study the README's findings lead with, which notebooks of the main run read another profile's
+results, and how the named variants are labelled, coloured and ordered. The library names no profile: :mod:`paper_repro.notebooks`,
 :mod:`paper_repro.frontdoor` and :mod:`paper_repro.report` ask this module.
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from paper_repro.algos import REGISTRY
+
 STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
 _STUDY_KEYS = {"notebooks", "own", "front_door"}
+_VARIANT_KEYS = {"algo", "label", "color"}
+_HEX = set("0123456789abcdefABCDEF")
 
 
 @dataclass(frozen=True)
@@ -36,12 +40,32 @@ class StudyFigures:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """How a named variant of ``algo`` is drawn: its ``label`` and ``color`` (``#rrggbb``)."""
+
+    name: str
+    algo: str
+    label: str
+    color: str
+
+
+@dataclass(frozen=True)
 class Studies:
-    """All of ``studies.toml``: the studies in file order, and ``readers`` (notebook -> the
-    profile whose results it reads)."""
+    """All of ``studies.toml``: the studies in file order, ``readers`` (notebook -> the
+    profile whose results it reads) and the named variants' labels and colours."""
 
     studies: dict[str, StudyFigures]
     readers: dict[str, str]
+    variants: dict[str, Variant] = field(default_factory=dict)
+
+    def display_order(self) -> tuple[str, ...]:
+        """Every algorithm in the registry's order (the paper's), each followed by its listed
+        variants in file order: the order of tables and legends."""
+        return tuple(
+            n
+            for a in REGISTRY
+            for n in (a, *(v.name for v in self.variants.values() if v.algo == a))
+        )
 
     @property
     def own_notebooks(self) -> dict[str, str]:
@@ -57,9 +81,11 @@ class Studies:
 def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     """Check and build :class:`Studies` from the parsed TOML ``data``; a ValueError says what is
     wrong and where."""
-    unknown = sorted(set(data) - {"studies", "readers"})
+    unknown = sorted(set(data) - {"studies", "readers", "variants"})
     if unknown:
-        raise ValueError(f"{where}: unknown table(s) {unknown}; allowed: studies, readers")
+        raise ValueError(
+            f"{where}: unknown table(s) {unknown}; allowed: studies, readers, variants"
+        )
     studies = {}
     for profile, spec in data.get("studies", {}).items():
         at = f"{where} [studies.{profile}]"
@@ -87,12 +113,33 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     readers = data.get("readers", {})
     if not all(isinstance(v, str) for v in readers.values()):
         raise ValueError(f"{where} [readers]: each value must be a profile name")
-    return Studies(studies, dict(readers))
+    return Studies(studies, dict(readers), _parse_variants(data.get("variants", {}), where))
+
+
+def _parse_variants(data: dict[str, Any], where: str) -> dict[str, Variant]:
+    variants = {}
+    for name, spec in data.items():
+        at = f"{where} [variants.{name}]"
+        if not isinstance(spec, dict) or set(spec) != _VARIANT_KEYS:
+            got = sorted(spec) if isinstance(spec, dict) else spec
+            raise ValueError(f"{at}: needs exactly {', '.join(sorted(_VARIANT_KEYS))}; got {got}")
+        if spec["algo"] not in REGISTRY:
+            raise ValueError(
+                f"{at}: algo {spec['algo']!r} is not a registered algorithm; "
+                f"allowed: {', '.join(REGISTRY)}"
+            )
+        color = str(spec["color"])
+        if not (len(color) == 7 and color[0] == "#" and all(c in _HEX for c in color[1:])):
+            raise ValueError(f"{at}: color must be '#rrggbb'; got {color!r}")
+        if name in REGISTRY:
+            raise ValueError(f"{at}: {name} is an algorithm; its label is the registry's")
+        variants[name] = Variant(name, spec["algo"], str(spec["label"]), color)
+    return variants
 
 
 def load_studies(path: str | Path = STUDIES_FILE) -> Studies:
     """The studies of ``path``; none where there is no such file (a wheel installed outside the
-    repository has no notebooks either)."""
+    repository has no notebooks either; variants are then drawn under their names)."""
     path = Path(path)
     if not path.is_file():
         return Studies({}, {})

@@ -219,7 +219,7 @@ def train(
     """Train ``algo`` on ``env_id`` and write a run folder at ``out``.
 
     Args:
-        algo: one of ``vpg, trpo, ppo, pg-cmdp, cppo, cppo-code, pg-cmdp-code``.
+        algo: a registered algorithm (:data:`paper_repro.algos.REGISTRY`).
         env_id: a registered Gymnasium id, or ``"module:EnvName-vN"`` whose module registers
             it (an environment object is refused: the run folder must name how to remake it).
         total_steps: environment steps (default: the config's 3M).

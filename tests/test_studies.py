@@ -104,3 +104,43 @@ def test_no_library_module_names_a_study_profile():
     ]
     assert not offenders, offenders
     assert _profile_names_in('STUDY = "dose-hopper"\nx = "dose"', names) == [1]
+
+
+def test_each_listed_variant_is_a_profile_variant_of_the_same_algorithm():
+    from paper_repro.profiles import load_profile
+
+    declared = {}
+    for name in available_profiles():
+        prof = load_profile(name)
+        for label in prof.variants:
+            declared.setdefault(label, set()).add(prof.base_algo(label))
+    variants = load_studies().variants
+    assert variants
+    for name, v in variants.items():
+        assert declared.get(name) == {v.algo}, (name, declared.get(name), v.algo)
+
+
+def test_the_display_order_is_the_registrys_with_each_variant_after_its_algorithm():
+    from paper_repro import algos
+
+    order = load_studies().display_order()
+    assert [n for n in order if n in algos.REGISTRY] == list(algos.REGISTRY)
+    for name, v in load_studies().variants.items():
+        i = order.index(name)
+        assert order.index(v.algo) < i  # after its algorithm, before the next algorithm
+        assert all(n not in algos.REGISTRY for n in order[order.index(v.algo) + 1 : i])
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"algo": "ppo", "label": "x"}, "needs exactly algo, color, label"),
+        ({"algo": "ppx", "label": "x", "color": "#000000"}, "'ppx' is not a registered algorithm"),
+        ({"algo": "ppo", "label": "x", "color": "teal"}, "color must be '#rrggbb'"),
+    ],
+)
+def test_a_bad_variant_says_what_is_wrong(spec, message):
+    with pytest.raises(ValueError, match=message):
+        parse_studies({"variants": {"v": spec}})
+    with pytest.raises(ValueError, match="ppo is an algorithm"):
+        parse_studies({"variants": {"ppo": {"algo": "ppo", "label": "x", "color": "#000000"}}})

@@ -45,6 +45,7 @@ class AlgorithmEntry:
     implementation: str
     label: str  # its name in figures and tables
     role: str  # one of ROLES
+    color: str = ""  # its colour in every figure ("": one picked by a stable hash of the name)
     # The advantages carry the authors' per-step CVaR penalty (evaluate.penalty_activity
     # measures how often it acts; `paper-repro dose` tabulates it).
     per_step_penalty: bool = False
@@ -117,6 +118,7 @@ class _View(Mapping[str, Any]):
 CONFIGS: Mapping[str, type[BaseConfig]] = _View(lambda e: e.config)
 ALGORITHMS: Mapping[str, type] = _View(AlgorithmEntry.load)  # loads the class on access
 LABELS: Mapping[str, str] = _View(lambda e: e.label)
+COLORS: Mapping[str, str] = _View(lambda e: e.color)
 
 
 def cvar_algos() -> tuple[str, ...]:
@@ -134,21 +136,19 @@ def with_role(role: str) -> tuple[str, ...]:
     return tuple(n for n, e in REGISTRY.items() if e.role == role)
 
 
-for _entry in (
-    AlgorithmEntry("vpg", VPGConfig, "paper_repro.algos.vpg:VPG", "VPG", "baseline"),
-    AlgorithmEntry("trpo", TRPOConfig, "paper_repro.algos.trpo:TRPO", "TRPO", "baseline"),
-    AlgorithmEntry("ppo", PPOConfig, "paper_repro.algos.ppo:PPO", "PPO", "baseline"),
+for _entry in (  # the paper's order (its Table 1), each code version after its algorithm
+    AlgorithmEntry("vpg", VPGConfig, "paper_repro.algos.vpg:VPG", "VPG", "baseline", "#7f7f7f"),
     AlgorithmEntry(
-        "pg-cmdp", PGCMDPConfig, "paper_repro.algos.pg_cmdp:PGCMDP", "PG-CMDP", "baseline"
+        "trpo", TRPOConfig, "paper_repro.algos.trpo:TRPO", "TRPO", "baseline", "#1f77b4"
     ),
-    AlgorithmEntry("cppo", CPPOConfig, "paper_repro.algos.cppo:CPPO", "CPPO", "method"),
+    AlgorithmEntry("ppo", PPOConfig, "paper_repro.algos.ppo:PPO", "PPO", "baseline", "#2ca02c"),
     AlgorithmEntry(
-        "cppo-code",
-        CPPOCodeConfig,
-        "paper_repro.algos.cppo_code:CPPOCode",
-        "CPPO (authors' code)",
-        "method",
-        per_step_penalty=True,
+        "pg-cmdp",
+        PGCMDPConfig,
+        "paper_repro.algos.pg_cmdp:PGCMDP",
+        "PG-CMDP",
+        "baseline",
+        "#9467bd",
     ),
     AlgorithmEntry(
         "pg-cmdp-code",
@@ -156,6 +156,17 @@ for _entry in (
         "paper_repro.algos.pg_cmdp_code:PGCMDPCode",
         "PG-CMDP (authors' code)",
         "baseline",
+        "#c5b0d5",
+    ),
+    AlgorithmEntry("cppo", CPPOConfig, "paper_repro.algos.cppo:CPPO", "CPPO", "method", "#d62728"),
+    AlgorithmEntry(
+        "cppo-code",
+        CPPOCodeConfig,
+        "paper_repro.algos.cppo_code:CPPOCode",
+        "CPPO (authors' code)",
+        "method",
+        "#ff7f0e",
+        per_step_penalty=True,
     ),
 ):
     register(_entry)
@@ -167,6 +178,7 @@ PENALTY_ALGOS = penalty_algos()
 __all__ = [
     "ALGORITHMS",
     "CONFIGS",
+    "COLORS",
     "CVAR_ALGOS",
     "LABELS",
     "PENALTY_ALGOS",

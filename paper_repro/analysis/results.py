@@ -28,20 +28,11 @@ import pandas as pd
 
 from paper_repro import runfolder
 from paper_repro.io import CorruptFile, portable_path, read_json, read_table
+from paper_repro.studies import load_studies
 
-# The paper's order, each named variant of ours right after its algorithm.
-ALGO_ORDER = (
-    "vpg",
-    "trpo",
-    "ppo",
-    "ppo-gamma0.999",
-    "pg-cmdp",
-    "pg-cmdp-code",
-    "cppo",
-    "cppo-tuned",
-    "cppo-code",
-    "cppo-code-gamma0.99",
-)
+# The paper's order, each named variant of ours right after its algorithm (the registry's
+# order, and notebooks/studies.toml's variants).
+ALGO_ORDER = load_studies().display_order()
 
 
 # The paper's Table 1 column order.
