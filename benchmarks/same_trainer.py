@@ -28,11 +28,12 @@ NOT_CONFIG = {"algo", "env_id", "seed", "total_steps"}  # given to train() by na
 
 def check_run(run_dir: Path, epochs: int) -> tuple[bool, str]:
     """Retrain ``epochs`` epochs of ``run_dir`` from its config; (identical?, what differs)."""
-    from paper_repro.runfolder import TIMING_COLUMNS, read_progress
+    from paper_repro.runfolder import TIMING_COLUMNS, nu_from_eta, read_progress
     from paper_repro.train import train
 
     cfg = read_json(run_dir / "config.json")
-    shipped = read_progress(run_dir / "progress.csv")[:epochs]
+    # Multipliers under today's names on both sides (older runs logged the authors' nu as eta).
+    shipped = nu_from_eta(read_progress(run_dir / "progress.csv")[:epochs], cfg["algo"])
     overrides = {k: v for k, v in cfg.items() if k not in NOT_CONFIG}
     with tempfile.TemporaryDirectory() as d:
         train(
@@ -44,7 +45,7 @@ def check_run(run_dir: Path, epochs: int) -> tuple[bool, str]:
             overrides=overrides,
             progress_bar=False,
         )
-        fresh = read_progress(Path(d) / "progress.csv")
+        fresh = nu_from_eta(read_progress(Path(d) / "progress.csv"), cfg["algo"])
     for i, (a, b) in enumerate(zip(shipped, fresh, strict=True)):
         for k, v in a.items():
             if k in TIMING_COLUMNS:

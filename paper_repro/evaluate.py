@@ -817,7 +817,7 @@ def penalty_activity(
     """How the authors' CVaR penalty (``cppo-code``, docs/method.md) acts on a finished run:
     ``epochs`` fresh training epochs (the run's ``steps_per_epoch`` over its ``num_envs``
     copies, actions sampled as in training) of its final actor and critic, penalised with the
-    nu and lambda of its last epoch (``progress.csv``'s ``eta`` and ``lam``), or with
+    nu and lambda of its last epoch (``progress.csv``'s ``nu`` and ``lam``), or with
     ``multipliers = (nu, lam)``.
 
     Returns the run's identity, ``nu``, ``lam`` and
@@ -836,8 +836,9 @@ def penalty_activity(
             f"penalty_activity takes runs of {', '.join(PENALTY_ALGOS)}"
         )
     if multipliers is None:
-        last = runfolder.read_progress(Path(run_dir) / runfolder.PROGRESS)[-1]
-        nu, lam = float(last["eta"]), float(last["lam"])
+        rows = runfolder.read_progress(Path(run_dir) / runfolder.PROGRESS)
+        last = runfolder.nu_from_eta(rows, cfg.algo)[-1]
+        nu, lam = float(last["nu"]), float(last["lam"])
     else:
         nu, lam = (float(x) for x in multipliers)
     envs = make_env_batch(cfg.env_id, cfg.num_envs, int(seed), cfg.max_ep_len, cfg.env_backend, 1)

@@ -67,7 +67,8 @@ RUNS = "runs"
 RUN_FILE_FIX = "restore it (e.g. from git), or delete the run folder and retrain it"
 # What the algorithms report per epoch (None where an algorithm has no such quantity).
 ALGO_STAT_COLUMNS = (
-    "eta",
+    "eta",  # the quantile variable of problem (4) (cppo, pg-cmdp)
+    "nu",  # the authors' threshold (cppo-code, pg-cmdp-code; older files: in eta)
     "lam",
     "beta",
     "kl",
@@ -273,6 +274,18 @@ def _rows_of(header: list[str], lines: list[str]) -> list[dict[str, Any]]:
             break
         rows.append(row)
     return rows
+
+
+def nu_from_eta(rows: list[dict[str, Any]], algo: str) -> list[dict[str, Any]]:
+    """``rows`` of a run of ``algo`` with its multipliers under today's names: an algorithm that
+    logs the authors' nu (:func:`paper_repro.algos.nu_loggers`) has it in ``nu``, and no ``eta``
+    (files written before the ``nu`` column logged it as ``eta``). Other algorithms' rows are
+    returned as they are."""
+    from paper_repro.algos import nu_loggers
+
+    if algo not in nu_loggers():
+        return rows
+    return [{**r, "nu": r["eta"] if r.get("nu") is None else r["nu"], "eta": None} for r in rows]
 
 
 def resume_rows(out: Path, epoch: int) -> list[dict[str, Any]]:

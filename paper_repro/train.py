@@ -96,11 +96,11 @@ def _kept_state(out: Path) -> str:
 
 
 def _check_finite(stats: dict, algo: Algorithm, epoch: int, out: Path) -> None:
-    """A loss, the KL, a Lagrangian variable (eta, lambda) or a network parameter that is NaN or
+    """A loss, the KL, a Lagrangian variable (eta, nu, lambda) or a network parameter that is NaN or
     inf stops the run: continuing would only spread it (and a checkpoint would keep it)."""
     bad = [
         k
-        for k in ("loss_pi", "loss_v", "kl", "eta", "lam")
+        for k in ("loss_pi", "loss_v", "kl", "eta", "nu", "lam")
         if k in stats and stats[k] is not None and not math.isfinite(stats[k])
     ]
     params_ok = all(

@@ -217,3 +217,26 @@ def test_a_shipped_run_written_with_the_older_names_loads():
         assert "lam" in stored  # written before the rename
         cfg = config_from_dict(stored)
         assert cfg.gae_lambda == stored["lam"]
+
+
+# -- progress columns: the authors' nu is logged as nu; older files said eta ---------------------
+def test_nu_is_read_from_eta_in_files_written_before_the_nu_column():
+    old_rows = [{"epoch": 0, "eta": 12.5, "lam": 0.5}, {"epoch": 1, "eta": 13.0, "lam": 0.6}]
+    mixed = [old_rows[0], {"epoch": 1, "eta": None, "nu": 14.0, "lam": 0.6}]  # resumed by today's
+    assert [r["nu"] for r in runfolder.nu_from_eta(old_rows, "cppo-code")] == [12.5, 13.0]
+    assert [r["nu"] for r in runfolder.nu_from_eta(mixed, "pg-cmdp-code")] == [12.5, 14.0]
+    assert all(r["eta"] is None for r in runfolder.nu_from_eta(mixed, "cppo-code"))
+    assert runfolder.nu_from_eta(old_rows, "cppo") == old_rows  # cppo's eta is eta
+    assert set(algos.nu_loggers()) == {"cppo-code", "pg-cmdp-code"}
+
+
+def test_a_shipped_cppo_code_run_reads_its_nu_where_the_analysis_asks():
+    from paper_repro.analysis.results import read_run_progress
+
+    run = PACKAGE.parent / "results" / "lite" / "runs" / "cppo-code" / "Hopper-v5" / "seed0"
+    raw = runfolder.read_progress(run / runfolder.PROGRESS)
+    assert "nu" not in raw[0] and raw[-1]["eta"] is not None  # written before the nu column
+    frame = read_run_progress(run / runfolder.PROGRESS, None, "cppo-code")
+    assert frame["nu"].tolist() == [r["eta"] for r in raw] and frame["eta"].isna().all()
+    ppo = run.parent.parent.parent / "ppo" / "Hopper-v5" / "seed0"
+    assert "nu" not in read_run_progress(ppo / runfolder.PROGRESS, None, "ppo")

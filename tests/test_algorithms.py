@@ -710,4 +710,4 @@ def test_pg_cmdp_code_run_clips_lambda_and_logs_nu(tmp_path):
     # After the first epoch end, lambda is clipped into [0.001, 0.1] before the next start step.
     for lam, row in zip(lams[1:], res.progress[:-1], strict=True):
         assert -0.001 <= lam <= 0.1 + 1e-6, (lam, row)
-    assert all(np.isfinite(r["eta"]) for r in res.progress)
+    assert all(np.isfinite(r["nu"]) and r["eta"] is None for r in res.progress)  # nu, as nu

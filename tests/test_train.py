@@ -360,13 +360,13 @@ def test_cppo_code_with_its_penalty_off_is_ppo_bit_for_bit(tmp_path):
         )
         assert res.config.gamma == 0.999  # cppo-code's own Hopper setting; PPO's by override
         runs[algo] = comparable_progress(read_progress(tmp_path / algo / "progress.csv"))
-    multipliers = ("eta", "lam", "beta", "penalised_frac")
+    multipliers = ("eta", "nu", "lam", "beta", "penalised_frac")
     ppo, code = runs["ppo"], runs["cppo-code"]
     assert [{k: v for k, v in r.items() if k not in multipliers} for r in ppo] == [
         {k: v for k, v in r.items() if k not in multipliers} for r in code
     ]
     assert all(r[k] is None for r in ppo for k in multipliers)
-    assert all(r["lam"] is not None for r in code)
+    assert all(r["lam"] is not None and r["nu"] is not None and r["eta"] is None for r in code)
     assert all(r["penalised_frac"] == 0.0 for r in code)  # delay 0: no step is penalised
     a = load_file(str(tmp_path / "ppo" / "policy_final.safetensors"))
     b = load_file(str(tmp_path / "cppo-code" / "policy_final.safetensors"))

@@ -49,6 +49,10 @@ class AlgorithmEntry:
     # The advantages carry the authors' per-step CVaR penalty (evaluate.penalty_activity
     # measures how often it acts; `paper-repro dose` tabulates it).
     per_step_penalty: bool = False
+    # Its threshold is the authors' nu (a share of the mean estimated return, not the quantile
+    # variable eta of problem (4)), logged in progress.csv's `nu` column; files written before
+    # that column existed (2026-12-18) logged it as `eta` (runfolder.nu_from_eta reads both).
+    logs_nu: bool = False
 
     @property
     def constrains_cvar(self) -> bool:
@@ -131,6 +135,11 @@ def penalty_algos() -> tuple[str, ...]:
     return tuple(n for n, e in REGISTRY.items() if e.per_step_penalty)
 
 
+def nu_loggers() -> tuple[str, ...]:
+    """The algorithms whose threshold is the authors' nu, logged as ``nu``."""
+    return tuple(n for n, e in REGISTRY.items() if e.logs_nu)
+
+
 def with_role(role: str) -> tuple[str, ...]:
     """The algorithms of one role (:data:`ROLES`), in registry order."""
     return tuple(n for n, e in REGISTRY.items() if e.role == role)
@@ -157,6 +166,7 @@ for _entry in (  # the paper's order (its Table 1), each code version after its 
         "PG-CMDP (authors' code)",
         "baseline",
         "#c5b0d5",
+        logs_nu=True,
     ),
     AlgorithmEntry("cppo", CPPOConfig, "paper_repro.algos.cppo:CPPO", "CPPO", "method", "#d62728"),
     AlgorithmEntry(
@@ -167,6 +177,7 @@ for _entry in (  # the paper's order (its Table 1), each code version after its 
         "method",
         "#ff7f0e",
         per_step_penalty=True,
+        logs_nu=True,
     ),
 ):
     register(_entry)
@@ -186,6 +197,7 @@ __all__ = [
     "ROLES",
     "AlgorithmEntry",
     "cvar_algos",
+    "nu_loggers",
     "penalty_algos",
     "register",
     "unregister",

@@ -80,7 +80,7 @@ class CPPOCode(PPO):
         nu_used, lam_used = self.nu, self.lam
         stats = super().update_policy(rollout, batch)
         self.nu = self.cfg.nu_delay * self._est_mean
-        stats.update(eta=nu_used, lam=lam_used, beta=self.cfg.beta, penalised_frac=self._penalised)
+        stats.update(nu=nu_used, lam=lam_used, beta=self.cfg.beta, penalised_frac=self._penalised)
         return stats
 
     def extra_state(self) -> dict[str, Any]:

@@ -83,7 +83,7 @@ class PGCMDPCode(VPG):
         stats = super().update_policy(rollout, batch)
         penalised = float((self._est < self.nu).mean())
         self.nu, self.lam = end_of_epoch_multipliers(self.nu, self.lam, self._est, self.cfg)
-        stats.update(eta=nu_used, lam=lam_used, beta=self.cfg.beta, penalised_frac=penalised)
+        stats.update(nu=nu_used, lam=lam_used, beta=self.cfg.beta, penalised_frac=penalised)
         return stats
 
     def extra_state(self) -> dict[str, Any]:

@@ -212,7 +212,7 @@ def pilot_table(
     rows = []
     for r in runs[runs["done"]].itertuples():
         cfg = read_json(results / r.run_dir / runfolder.CONFIG)
-        prog = read_run_progress(results / r.run_dir / runfolder.PROGRESS, r.epochs)
+        prog = read_run_progress(results / r.run_dir / runfolder.PROGRESS, r.epochs, r.base_algo)
         frac = pd.to_numeric(prog.get("penalised_frac"), errors="coerce")
         last = max(1, math.ceil(final_fraction * len(prog)))
         rows.append(
@@ -224,7 +224,7 @@ def pilot_table(
                 **run_dose(results / r.run_dir, epochs=epochs),
                 "penalised_frac_train": float(frac.mean()),
                 "penalised_frac_last": float(frac.tail(last).mean()),
-                "nu_last": float(prog["eta"].iloc[-1]),
+                "nu_last": float(prog["nu"].iloc[-1]),
                 "lam_last": float(prog["lam"].iloc[-1]),
             }
         )
@@ -294,7 +294,9 @@ def training_dose(results: str | os.PathLike, final_fraction: float = 0.1) -> pd
     for r in runs[runs["done"]].itertuples():
         dose = 0.0
         if r.base_algo in PENALTY_ALGOS:
-            prog = read_run_progress(results / r.run_dir / runfolder.PROGRESS, r.epochs)
+            prog = read_run_progress(
+                results / r.run_dir / runfolder.PROGRESS, r.epochs, r.base_algo
+            )
             last = max(1, math.ceil(final_fraction * len(prog)))
             dose = math.nan  # trained before penalised_frac was logged
             if "penalised_frac" in prog:

@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from paper_repro import runfolder
+from paper_repro.algos import nu_loggers
 from paper_repro.io import CorruptFile, portable_path, read_json, read_table
 from paper_repro.studies import load_studies
 
@@ -137,12 +138,19 @@ def results_path(
     return path
 
 
-def read_run_progress(path: Path, epochs: int | None) -> pd.DataFrame:
+def read_run_progress(path: Path, epochs: int | None, algo: str | None = None) -> pd.DataFrame:
     """A run's ``progress.csv`` as a frame, checked by :func:`paper_repro.runfolder.read_progress`
     (for a finished run, ``epochs`` from its done record: exactly that many rows), so a damaged
-    file stops the analysis naming it instead of changing a table's numbers."""
+    file stops the analysis naming it instead of changing a table's numbers. With the run's
+    ``algo`` (its config's), the multipliers are under today's names
+    (:func:`paper_repro.runfolder.nu_from_eta`: the authors' nu in ``nu``, never in ``eta``)."""
     runfolder.read_progress(path, epochs)
-    return read_table(path)
+    frame = read_table(path)
+    if algo in nu_loggers():
+        eta = frame["eta"] if "eta" in frame else np.nan
+        frame["nu"] = frame["nu"].fillna(eta) if "nu" in frame else eta
+        frame["eta"] = np.nan
+    return frame
 
 
 def profile_name(results: str | os.PathLike, default: str) -> str:
@@ -370,7 +378,7 @@ def load_progress(
         p = results / r.run_dir / runfolder.PROGRESS
         if not p.is_file():
             continue
-        prog = read_run_progress(p, r.epochs if r.done else None)
+        prog = read_run_progress(p, r.epochs if r.done else None, r.base_algo)
         if prog.empty:
             continue
         prog.insert(0, "run_dir", r.run_dir)
@@ -429,7 +437,7 @@ def load_best(
         p = results / r.run_dir / runfolder.PROGRESS
         if not p.is_file():
             raise CorruptFile(p, "missing from a finished run", runfolder.RUN_FILE_FIX)
-        prog = read_run_progress(p, r.epochs)
+        prog = read_run_progress(p, r.epochs, r.base_algo)
         ret = pd.to_numeric(prog["ret_mean"], errors="coerce")
         best_epoch = (
             int(prog["epoch"].iloc[int(np.nanargmax(ret.to_numpy()))]) if ret.notna().any() else -1
