@@ -85,6 +85,57 @@ def collect_rollout(
     return collect_rollouts([actor], envs, steps_per_env, [rng])[0]
 
 
+@dataclass
+class _EpochBuffers:
+    """The per-step arrays of one epoch of every copy, (n, T[, dim]) each."""
+
+    obs: np.ndarray
+    act: np.ndarray
+    logp: np.ndarray
+    rew: np.ndarray
+    so_far: np.ndarray
+    end: np.ndarray
+    term: np.ndarray
+    traj: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, steps: int, obs_dim: int, act_dim: int) -> _EpochBuffers:
+        shape = (n, steps)
+        return cls(
+            obs=np.empty((*shape, obs_dim)),
+            act=np.empty((*shape, act_dim)),
+            logp=np.empty(shape),
+            rew=np.empty(shape),
+            so_far=np.empty(shape),
+            end=np.zeros(shape, dtype=bool),
+            term=np.zeros(shape, dtype=bool),
+            traj=np.empty(shape, dtype=np.int64),
+        )
+
+    def rollout(
+        self,
+        rows: slice,
+        trajectories: list[Trajectory],
+        boot_index: list[tuple[int, int]],
+        boot_obs: list[np.ndarray],
+    ) -> Rollout:
+        """The rollout of the copies ``rows`` (one run's), with its trajectories and the
+        observations its cut trajectories bootstrap from."""
+        return Rollout(
+            obs=self.obs[rows],
+            act=self.act[rows],
+            logp=self.logp[rows],
+            rew=self.rew[rows],
+            end=self.end[rows],
+            terminated=self.term[rows],
+            return_so_far=self.so_far[rows],
+            traj_id=self.traj[rows],
+            trajectories=trajectories,
+            boot_index=np.array(boot_index, dtype=np.int64).reshape(-1, 2),
+            boot_obs=np.array(boot_obs).reshape(-1, self.obs.shape[-1]),
+        )
+
+
 def collect_rollouts(
     actors: list[GaussianActor],
     envs: EnvBatch,
@@ -106,13 +157,7 @@ def collect_rollouts(
     policies = [FrozenGaussianPolicy(a) for a in actors]
     per = envs.num_envs // k_runs
     n, obs_dim, act_dim = envs.num_envs, envs.spec.obs_dim, envs.spec.act_dim
-    shape = (n, steps_per_env)
-    obs_buf = np.empty((*shape, obs_dim))
-    act_buf = np.empty((*shape, act_dim))
-    logp_buf, rew_buf, so_far_buf = np.empty(shape), np.empty(shape), np.empty(shape)
-    end_buf = np.zeros(shape, dtype=bool)
-    term_buf = np.zeros(shape, dtype=bool)
-    traj_buf = np.empty(shape, dtype=np.int64)
+    buf = _EpochBuffers.empty(n, steps_per_env, obs_dim, act_dim)
     trajectories: list[list[Trajectory]] = [[] for _ in range(k_runs)]
     boot_index: list[list[tuple[int, int]]] = [[] for _ in range(k_runs)]
     boot_obs: list[list[np.ndarray]] = [[] for _ in range(k_runs)]
@@ -128,20 +173,20 @@ def collect_rollouts(
             rows = slice(k * per, (k + 1) * per)
             act[rows], logp[rows] = policy.act(obs[rows], rng)
         next_obs, rew, term, trunc = envs.step(act)
-        obs_buf[:, t], act_buf[:, t], logp_buf[:, t], rew_buf[:, t] = obs, act, logp, rew
-        so_far_buf[:, t] = ep_ret
+        buf.obs[:, t], buf.act[:, t], buf.logp[:, t], buf.rew[:, t] = obs, act, logp, rew
+        buf.so_far[:, t] = ep_ret
         ep_ret += rew
         last = t == steps_per_env - 1
         for g in np.flatnonzero(term | trunc | last):
             k, i = divmod(int(g), per)
             terminated = bool(term[g])
             complete = terminated or bool(trunc[g])
-            end_buf[g, t], term_buf[g, t] = True, terminated
+            buf.end[g, t], buf.term[g, t] = True, terminated
             tid = len(trajectories[k])
             trajectories[k].append(
                 Trajectory(i, int(ep_start[g]), t, float(ep_ret[g]), complete, terminated)
             )
-            traj_buf[g, ep_start[g] : t + 1] = tid
+            buf.traj[g, ep_start[g] : t + 1] = tid
             if not terminated:
                 boot_index[k].append((i, t))
                 boot_obs[k].append(next_obs[g].copy())
@@ -150,25 +195,10 @@ def collect_rollouts(
             ep_ret[g], ep_start[g] = 0.0, t + 1
         obs = next_obs
 
-    out = []
-    for k in range(k_runs):
-        rows = slice(k * per, (k + 1) * per)
-        out.append(
-            Rollout(
-                obs=obs_buf[rows],
-                act=act_buf[rows],
-                logp=logp_buf[rows],
-                rew=rew_buf[rows],
-                end=end_buf[rows],
-                terminated=term_buf[rows],
-                return_so_far=so_far_buf[rows],
-                traj_id=traj_buf[rows],
-                trajectories=trajectories[k],
-                boot_index=np.array(boot_index[k], dtype=np.int64).reshape(-1, 2),
-                boot_obs=np.array(boot_obs[k]).reshape(-1, obs_dim),
-            )
-        )
-    return out
+    return [
+        buf.rollout(slice(k * per, (k + 1) * per), trajectories[k], boot_index[k], boot_obs[k])
+        for k in range(k_runs)
+    ]
 
 
 def evaluate_values(rollout: Rollout, critic: Critic) -> None:

@@ -97,7 +97,6 @@ LONG_FUNCTIONS = {
     "theory/gradients.py:check_lagrangian_gradients": 108,
     "theory/cvar_dual.py:check_cvar_lp": 101,
     "theory/transition.py:check_theorem1": 92,
-    "rollout.py:collect_rollouts": 84,
 }
 
 
