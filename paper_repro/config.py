@@ -122,7 +122,7 @@ def current_names(values: Mapping[str, Any]) -> dict[str, Any]:
     out = {}
     for key, value in values.items():
         new = RENAMED_FIELDS.get(key, key)
-        if new in out or (new != key and new in values):
+        if new != key and new in values:
             raise ValueError(f"{key} is the older name of {new}; give one of them, not both")
         out[new] = value
     return out

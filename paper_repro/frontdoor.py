@@ -586,8 +586,8 @@ def _seed_range(seeds: list[int]) -> str:
 
 
 def study_block(figures_dir: str | os.PathLike) -> str:
-    """The "At the paper's budget: Hopper" findings, from ``figures/<the front-door study>/``: how much of
-    the grid is done, Table 1's Hopper column, the primary verdict in one sentence, each
+    """The "At the paper's budget: Hopper" findings, from ``figures/<the front-door study>/``:
+    how much of the grid is done, Table 1's Hopper column, the primary verdict in one sentence, each
     secondary family's decided rows, and what the study does to lite's Hopper verdicts."""
     folder = Path(figures_dir) / STUDY_FIGURES
     summary = json.loads(_read(folder, STUDY_SUMMARY).read_text())

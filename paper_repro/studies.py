@@ -3,8 +3,9 @@
 A study's profile says what runs (and, pre-registered, how it is analysed); this file says which
 notebooks draw its figures into ``figures/<profile>/``, which of them belong to it alone, which
 study the README's findings lead with, which notebooks of the main run read another profile's
-results, and how the named variants are labelled, coloured and ordered. The library names no profile: :mod:`paper_repro.notebooks`,
-:mod:`paper_repro.frontdoor` and :mod:`paper_repro.report` ask this module.
+results, and how the named variants are labelled, coloured and ordered. The library names no
+profile: :mod:`paper_repro.notebooks`, :mod:`paper_repro.frontdoor`, :mod:`paper_repro.plotting`
+and :mod:`paper_repro.analysis.results` ask this module.
 """
 
 from __future__ import annotations

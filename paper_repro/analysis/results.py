@@ -144,12 +144,12 @@ def read_run_progress(path: Path, epochs: int | None, algo: str | None = None) -
     file stops the analysis naming it instead of changing a table's numbers. With the run's
     ``algo`` (its config's), the multipliers are under today's names
     (:func:`paper_repro.runfolder.nu_from_eta`: the authors' nu in ``nu``, never in ``eta``)."""
-    runfolder.read_progress(path, epochs)
+    rows = runfolder.read_progress(path, epochs)
     frame = read_table(path)
-    if algo in nu_loggers():
-        eta = frame["eta"] if "eta" in frame else np.nan
-        frame["nu"] = frame["nu"].fillna(eta) if "nu" in frame else eta
-        frame["eta"] = np.nan
+    if algo in nu_loggers():  # the same rows, the multipliers under today's names
+        named = runfolder.nu_from_eta(rows, algo)
+        for col in ("eta", "nu"):
+            frame[col] = pd.Series([r[col] for r in named], index=frame.index, dtype=float)
     return frame
 
 
