@@ -42,6 +42,14 @@ over its envs::
     envs = ["Ant-v5"]
     measures = ["best_ret_mean"]
 
+Beside the rows, ``[analysis]`` may name the families added after the study
+(``exploratory = [...]``: their names should say so; they never change a registered family's
+rows), the families whose every row the results spell out in numbers (``spelled_out = [...]``),
+and one sentence per family saying what its rows claim (``[analysis.statements]``, family =
+"sentence"). A pre-registered profile without ``[analysis]`` may keep its plan beside it, in
+``plans/<profile>.toml`` (:func:`paper_repro.profiles.load_profile`), so that its registered
+file stays as it was committed.
+
 This module only reads and checks plans (no torch, no pandas): :mod:`paper_repro.analysis.planned`
 computes their rows.
 """
@@ -49,7 +57,7 @@ computes their rows.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from paper_repro.disturbances import UNDISTURBED
@@ -64,6 +72,7 @@ LOWER_IS_BETTER = frozenset({"drop", "norm_drop", "vfr_mc_099", "vfr_mc", "vfr_c
 MEASURES = (*TRAINING_MEASURES, *ROBUSTNESS_MEASURES, *RUN_MEASURES)
 PAPER_ALGOS = ("vpg", "trpo", "ppo", "pg-cmdp", "cppo")  # the rows of the paper's Table 1
 SIGNS = ("negative", "positive")
+_PLAN_KEYS = ("margin", "rows", "exploratory", "spelled_out", "statements")
 _ROW_KEYS = {
     "family", "kind", "target", "baseline", "envs", "pooled", "measures", "disturbances",
     "cells", "x", "sign",
@@ -96,12 +105,34 @@ class PlannedRow:
 
 @dataclass(frozen=True)
 class Plan:
+    """A study's plan: its rows; the families added after the study (``exploratory``, never
+    changing a registered family's rows); the families whose every row its results spell out
+    in numbers, decided or not (``spelled_out``); and one sentence per family saying what its
+    rows claim (``statements``)."""
+
     margin: float
     rows: tuple[PlannedRow, ...]
+    exploratory: tuple[str, ...] = ()
+    spelled_out: tuple[str, ...] = ()
+    statements: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def families(self) -> list[str]:
         return list(dict.fromkeys(r.family for r in self.rows))
+
+    @property
+    def cells(self) -> tuple[str, ...]:
+        """Every cell the rows compare, in the plan's order (the paper's published numbers
+        aside): the cells whose runs a seed needs before it enters the analysis."""
+        named = (n for r in self.rows for n in (r.target, r.baseline, *r.cells))
+        return tuple(dict.fromkeys(n for n in named if n and not n.startswith("paper:")))
+
+    @property
+    def disturbances(self) -> tuple[str, ...]:
+        """The disturbances the rows read, in the plan's order (the undisturbed one aside)."""
+        return tuple(
+            dict.fromkeys(r.disturbance for r in self.rows if r.disturbance != UNDISTURBED)
+        )
 
 
 def parse_plan(
@@ -116,9 +147,11 @@ def parse_plan(
     ValueError names the row spec and the key that is wrong."""
     if not isinstance(data, Mapping):
         raise ValueError(f"analysis must be a table; got {data!r}")
-    unknown = sorted(set(data) - {"margin", "rows"})
+    unknown = sorted(set(data) - set(_PLAN_KEYS))
     if unknown:
-        raise ValueError(f"unknown key(s) {unknown} in [analysis]; allowed: margin, rows")
+        raise ValueError(
+            f"unknown key(s) {unknown} in [analysis]; allowed: {', '.join(_PLAN_KEYS)}"
+        )
     margin = data.get("margin", 0.10)
     if isinstance(margin, bool) or not isinstance(margin, int | float) or not 0 < margin < 1:
         raise ValueError(f"analysis.margin must be a number in (0, 1); got {margin!r}")
@@ -134,7 +167,38 @@ def parse_plan(
         raise ValueError(
             f"the family {PRIMARY!r} must be one test; the plan gives it {len(primary)}"
         )
-    return Plan(float(margin), tuple(rows))
+    families = list(dict.fromkeys(r.family for r in rows))
+    named = {k: _family_list(data, k, families) for k in ("exploratory", "spelled_out")}
+    if PRIMARY in named["exploratory"]:
+        raise ValueError(
+            f"analysis.exploratory: the family {PRIMARY!r} is registered, by definition"
+        )
+    statements = data.get("statements", {})
+    if not isinstance(statements, Mapping) or not all(
+        isinstance(v, str) and v for v in statements.values()
+    ):
+        raise ValueError(
+            f'analysis.statements must be a table of family = "sentence"; got {statements!r}'
+        )
+    _check_families(sorted(statements), families, "analysis.statements")
+    return Plan(
+        float(margin), tuple(rows), named["exploratory"], named["spelled_out"], dict(statements)
+    )
+
+
+def _check_families(names: Sequence[str], families: Sequence[str], where: str) -> None:
+    for f in names:
+        if f not in families:
+            raise ValueError(f"{where}: {f!r} is not a family of the plan's rows {families}")
+
+
+def _family_list(data: Mapping[str, Any], key: str, families: Sequence[str]) -> tuple[str, ...]:
+    """``exploratory`` or ``spelled_out``: families of the plan's rows (default: none)."""
+    if key not in data:
+        return ()
+    names = _strings(data, key, f"analysis.{key}")
+    _check_families(names, families, f"analysis.{key}")
+    return tuple(names)
 
 
 def _strings(spec: Mapping[str, Any], key: str, where: str, default: Any = None) -> list[str]:

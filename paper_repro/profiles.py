@@ -350,10 +350,49 @@ def load_profile(name_or_path: str | Path) -> Profile:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"profile {path}: not valid TOML ({err})") from None
+    data = _with_plan_file(data, path)
     try:
         return parse_profile(data, name=data.get("name", path.stem), path=path)
     except ValueError as err:
         raise ValueError(f"profile {path}: {err}") from None
+
+
+def load_plan(name_or_path: str | Path) -> Plan:
+    """The analysis plan of a profile (:func:`load_profile`). ValueError when it declares none."""
+    profile = load_profile(name_or_path)
+    if profile.plan is None:
+        raise ValueError(
+            f"profile {profile.name!r} declares no analysis plan: give it an [analysis] table, or"
+            f" write one in {plan_path(profile.path).as_posix()} (see paper_repro.plan)"
+        )
+    return profile.plan
+
+
+def plan_path(profile_file: Path) -> Path:
+    """Where a profile's plan may live outside it: ``plans/<profile>.toml`` beside the profile
+    (for a pre-registered profile whose file is not edited after its first run)."""
+    return profile_file.parent / "plans" / f"{profile_file.stem}.toml"
+
+
+def _with_plan_file(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """``data`` with the ``[analysis]`` of :func:`plan_path` if that file exists. ValueError
+    when the profile has its own ``[analysis]`` as well (one plan per study), or the file holds
+    anything but ``[analysis]``."""
+    side = plan_path(path)
+    if not side.is_file():
+        return data
+    try:
+        plan = tomllib.loads(side.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"plan {side}: not valid TOML ({err})") from None
+    if set(plan) != {"analysis"}:
+        raise ValueError(f"plan {side}: must hold only an [analysis] table; got {sorted(plan)}")
+    if "analysis" in data:
+        raise ValueError(
+            f"profile {path} has an [analysis] table and a plan file {side}: one plan per study;"
+            " keep one of them"
+        )
+    return {**data, "analysis": plan["analysis"]}
 
 
 def parse_profile(

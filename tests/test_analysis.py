@@ -1519,12 +1519,27 @@ def test_degrades_counts_each_algorithm_once():
 def test_the_paper_hopper_plan_is_the_one_its_profile_pre_registered():
     import re
 
+    from paper_repro.profiles import load_plan
+
     header = (Path(__file__).resolve().parent.parent / "profiles" / "paper-hopper.toml").read_text()
     declared = {m[0]: int(m[1]) for m in re.findall(r"#\s+(S\d) [^(]*\((\d+) rows\)", header)}
-    plan = C.paper_hopper_plan()
-    counts = pd.Series([f[:2] for f, *_ in plan]).value_counts().to_dict()
+    plan = load_plan("paper-hopper")  # its plan file, profiles/plans/paper-hopper.toml
+    registered = [r for r in plan.rows if r.family not in plan.exploratory]
+    counts = pd.Series([r.family[:2] for r in registered]).value_counts().to_dict()
     assert declared == {k: v for k, v in counts.items() if k != "pr"} and counts["pr"] == 1
-    assert plan[0] == ("primary", "cppo-code", "ppo-gamma0.999", "none", "final_ret", True)
+    first = registered[0]
+    assert (first.family, first.target, first.baseline) == (
+        "primary",
+        "cppo-code",
+        "ppo-gamma0.999",
+    )
+    assert (first.disturbance, first.metric, first.higher_is_better) == ("none", "final_ret", True)
+    # The exploratory families say so in their names, and come after every registered row.
+    assert plan.exploratory and all("exploratory" in f for f in plan.exploratory)
+    assert plan.rows[: len(registered)] == tuple(registered)
+    # The disturbances the header lists for S2 are the ones the plan reads.
+    assert plan.disturbances == ("mass", "mass-authors", "noise", "fgsm", "critic", "mad")
+    assert "under each of mass, mass-authors, noise, fgsm, critic, mad" in " ".join(header.split())
     assert (
         "PRIMARY ENDPOINT (a single test, no correction): the CVaR term at a matched discount,\n# cppo-code vs ppo-gamma0.999, on final return"
         in header
@@ -1548,7 +1563,11 @@ def test_paper_hopper_claims_on_a_made_up_grid():
             for s in range(10)
         ]
     )
-    out = C.paper_hopper_claims(best, pd.DataFrame(), n_boot=500)
+    from paper_repro.analysis.planned import planned_claims
+    from paper_repro.profiles import load_plan
+
+    frames = {"best": best, "robust": pd.DataFrame(columns=["disturbance"])}
+    out = planned_claims(load_plan("paper-hopper"), frames, n_boot=500)
     primary = out[out["family"] == "primary"].iloc[0]
     # 10 vs 10 separated completely: exact Mann-Whitney p = 2 / C(20, 10); uncorrected.
     assert primary["p_value"] == pytest.approx(2 / math.comb(20, 10))
@@ -1576,7 +1595,7 @@ def test_paper_hopper_claims_on_a_made_up_grid():
 def test_a_partial_study_is_analysed_on_the_seeds_complete_in_every_cell():
     from paper_repro.profiles import load_profile
 
-    cells = C.paper_hopper_cells()
+    cells = list(load_profile("paper-hopper").plan.cells)
     # The six cells are the profile's own (any order), nothing more.
     assert sorted(cells) == sorted(load_profile("paper-hopper").algos)
     # Seeds 0-2 everywhere; seed 3 only in the first two cells; trpo's seed 2 is trained but
@@ -1669,10 +1688,9 @@ def test_lite_verdicts_hold_the_claims_and_the_discount_ablation_rows(tmp_path):
     assert {"cppo-code", "vpg"} <= set(hopper["target"])
     assert hopper["verdict_corrected"].notna().all()
     # So every S4 discount row of the study (planned on the ablation's pairs) has a lite row.
-    plan = pd.DataFrame(
-        C.paper_hopper_plan(),
-        columns=["family", "target", "baseline", "disturbance", "metric", "up"],
-    )
+    from paper_repro.profiles import load_plan
+
+    plan = pd.DataFrame([r.__dict__ for r in load_plan("paper-hopper").rows])
     s4 = plan[plan["family"] == "S4 the discount"]
     keys = set(map(tuple, hopper[["target", "baseline", "disturbance", "metric"]].to_numpy()))
     assert set(map(tuple, s4[["target", "baseline", "disturbance", "metric"]].to_numpy())) <= keys
@@ -1702,8 +1720,6 @@ def test_family_numbers_spell_out_every_row_of_a_family_with_its_own_numbers():
         "undecided"
     ]
     assert C.family_numbers(rows, "S2") == []
-    planned = C.paper_hopper_plan() + C.paper_hopper_exploratory_plan()
-    assert set(C.PAPER_HOPPER_SPELLED_OUT) <= {f for f, *_ in planned}
 
 
 def test_interval_figure_stacks_each_familys_rows_with_their_intervals_and_no_text_overlaps():
@@ -1774,8 +1790,9 @@ def test_the_paper_hopper_notebook_on_the_shipped_results_writes_legible_figures
     assert_no_overprinted_text(tmp_path / "layout", ["ablation_discount"])
     claims = pd.read_csv(figures / "paper_hopper_claims.csv")
     assert {"family", "p_holm", "verdict_corrected"} <= set(claims.columns)
-    planned = C.paper_hopper_plan() + C.paper_hopper_exploratory_plan()
-    assert set(claims["family"]) == {f for f, *_ in planned}
+    from paper_repro.profiles import load_plan
+
+    assert set(claims["family"]) == set(load_plan("paper-hopper").families)
     block = study_block(tmp_path)
     assert "- S5 what the bug does:" in block and "  - cppo-code-bug vs cppo-code" in block
 

@@ -1,6 +1,6 @@
 """A study's analysis plan in its profile ([analysis]): parsing with clear errors, expansion into
 planned rows, the new profile keys (env_algos, job_order), and the planned rows computed on the
-shipped paper-hopper runs against that study's own analysis code."""
+shipped paper-hopper runs against its committed claims table, and a plan kept beside its profile."""
 
 import math
 
@@ -8,12 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from paper_repro.analysis import claims as C
 from paper_repro.analysis import results as R
 from paper_repro.analysis import tables as T
 from paper_repro.analysis.planned import planned_claims
 from paper_repro.plan import Plan, PlannedRow, parse_plan
-from paper_repro.profiles import PROFILES_DIR, load_profile, parse_profile
+from paper_repro.profiles import PROFILES_DIR, load_plan, load_profile, parse_profile
 
 ALGOS = ("ppo", "cppo-code", "ppo-gamma0.999")
 ENVS = ("Hopper-v5", "Swimmer-v5")
@@ -146,28 +145,64 @@ def test_the_study_profiles_parse_and_their_plans_have_the_declared_families():
     assert (PROFILES_DIR / "paper-rest.toml").is_file()
 
 
-def test_planned_rows_on_the_shipped_study_are_its_own_analysis():
-    """The paper-hopper plan written as planned rows gives that study's registered rows, number
-    for number: the generic plan code is the code the study was analysed with."""
+def test_the_shipped_study_table_is_what_its_plan_file_computes_on_its_runs():
+    """profiles/plans/paper-hopper.toml on the committed paper-hopper runs gives the committed
+    claims table, row for row: every quantity that does not depend on the bootstrap's
+    replicates (the table has 10,000; this test 500)."""
     results = PROFILES_DIR.parent / "results" / "paper-hopper"
+    plan = load_profile("paper-hopper").plan
     best, none = R.load_best(results), R.load_eval(results, "none")
     robust = pd.concat(
-        [T.robustness_table(R.load_eval(results, d), none) for d in C.PAPER_HOPPER_DISTURBANCES],
+        [T.robustness_table(R.load_eval(results, d), none) for d in plan.disturbances],
         ignore_index=True,
     )
-    rows = tuple(
-        PlannedRow(
-            f, "paper" if b.startswith("paper:") else "compare", t, b, ("Hopper-v5",), d, m, h
-        )
-        for f, t, b, d, m, h in C.paper_hopper_plan()
-    )
-    got = planned_claims(Plan(0.1, rows), {"best": best, "robust": robust}, n_boot=500)
-    want = C.paper_hopper_claims(best, robust, n_boot=500)
-    want = want[want["family"].isin({r.family for r in rows})].reset_index(drop=True)
-    # The numbers and verdicts; the labels (claim, its text, the paper's emphasis) are the
-    # study notebook's own wording.
-    cols = [c for c in want.columns if c not in ("claim", "section", "statement", "paper_emphasis")]
+    got = planned_claims(plan, {"best": best, "robust": robust}, n_boot=500)
+    want = pd.read_csv(PROFILES_DIR.parent / "figures" / "paper-hopper" / "paper_hopper_claims.csv")
+    cols = ["family", "target", "baseline", "disturbance", "metric", "statement", "n_target",
+            "n_baseline", "iqm_target", "iqm_baseline", "p_value", "p_holm", "effect",
+            "family_rows"]  # fmt: skip
+    assert len(want) == len(plan.rows) == 72
     pd.testing.assert_frame_equal(got[cols], want[cols], check_dtype=False)
+    # A Welch row reads the paper's Table 1; statements are the plan's, family by family.
+    assert set(got.loc[got["baseline"].str.startswith("paper:"), "claim"]) == {"paper_number"}
+    for fam, text in plan.statements.items():
+        assert set(got.loc[got["family"] == fam, "statement"]) == {text}
+
+
+def _write_profile(folder, name, analysis=None, plan_file=None):
+    base = (PROFILES_DIR / "smoke.toml").read_text()
+    (folder / f"{name}.toml").write_text(base + (analysis or ""))
+    if plan_file is not None:
+        (folder / "plans").mkdir(exist_ok=True)
+        (folder / "plans" / f"{name}.toml").write_text(plan_file)
+    return folder / f"{name}.toml"
+
+
+def test_a_profile_keeps_its_plan_beside_it_but_never_two_plans(tmp_path):
+    smoke = load_profile("smoke")
+    algo, env = smoke.algos[0], smoke.envs[0]
+    other = next(a for a in smoke.algos if a != algo)
+    table = (
+        '[analysis]\nexploratory = ["E1 later (exploratory)"]\n'
+        '[analysis.statements]\n"primary" = "the first beats the second"\n'
+        f'[[analysis.rows]]\nfamily = "primary"\ntarget = "{algo}"\nbaseline = "{other}"\n'
+        f'envs = ["{env}"]\nmeasures = ["final_ret"]\n'
+        f'[[analysis.rows]]\nfamily = "E1 later (exploratory)"\ntarget = "{other}"\n'
+        f'baseline = "{algo}"\nenvs = ["{env}"]\nmeasures = ["best_ret_mean"]\n'
+    )
+    plan = load_profile(_write_profile(tmp_path, "beside", plan_file=table)).plan
+    assert plan.families == ["primary", "E1 later (exploratory)"]
+    assert plan.exploratory == ("E1 later (exploratory)",) and plan.cells == (algo, other)
+    assert plan.statements == {"primary": "the first beats the second"}
+    with pytest.raises(ValueError, match="one plan per study"):
+        load_profile(_write_profile(tmp_path, "both", analysis=table, plan_file=table))
+    with pytest.raises(ValueError, match=r"must hold only an \[analysis\] table"):
+        load_profile(_write_profile(tmp_path, "extra", plan_file=table + "[overrides]\n"))
+    wrong = table.replace('exploratory = ["E1 later (exploratory)"]', 'spelled_out = ["S9"]')
+    with pytest.raises(ValueError, match="'S9' is not a family of the plan's rows"):
+        load_profile(_write_profile(tmp_path, "unknown", plan_file=wrong))
+    with pytest.raises(ValueError, match="declares no analysis plan"):
+        load_plan("smoke")
 
 
 def test_trend_and_spearman_rows_decide_by_p_and_the_claimed_sign():

@@ -67,6 +67,8 @@ PAPER_EMPHASIS: dict[str, tuple[str, ...]] = {
     "noise": ("Swimmer", "Hopper"),  # Sec. 5.4
     "fgsm": ("Swimmer", "Hopper", "HalfCheetah"),  # Appendix C
 }
+# Table 1's numbers are the return claim's (Sec. 5.2).
+PAPER_EMPHASIS["paper_number"] = PAPER_EMPHASIS["return"]
 
 
 CLAIM_TEXT: dict[str, tuple[str, str]] = {
@@ -92,6 +94,7 @@ CLAIM_TEXT: dict[str, tuple[str, str]] = {
         "App. C",
         "CPPO is more robust to FGSM observation attacks than the baselines (App. C figure)",
     ),
+    "paper_number": ("5.2", "our runs give the paper's Table 1 numbers (mean, std, n)"),
     "degrades": (
         "5.3-5.4",
         "the return of every algorithm decreases under the disturbance (Theorems 1-2)",
@@ -731,96 +734,7 @@ def calibrate_equivalence(
     return pd.DataFrame(rows, columns=["env", "seeds", "ratio", "equivalent", "pairs"])
 
 
-# -- the pre-registered study at the paper's budget on Hopper (profiles/paper-hopper.toml) ----------
-PAPER_HOPPER_DISTURBANCES = ("mass", "mass-authors", "noise", "fgsm", "critic", "mad")
-# The paper's Table 1 on Hopper (mean, std, n) for the S6 rows.
-PAPER_HOPPER_NUMBERS = {
-    "cppo": (3144.6, 158.4, 10),
-    "ppo": (2726.0, 886.0, 10),
-    "trpo": (2391.4, 455.3, 10),
-}
-
-
-def paper_hopper_plan() -> list[tuple[str, str, str, str, str, bool]]:
-    """The rows of the pre-registered analysis, exactly as the profile's header declares them:
-    ``(family, target, baseline, disturbance, metric, higher_is_better)``; the family "primary"
-    has one row and no correction, S1-S6 are corrected by Holm within themselves. S6's rows
-    against the paper's numbers have baseline ``paper:<algo>``."""
-    ds = PAPER_HOPPER_DISTURBANCES
-    plan = [("primary", "cppo-code", "ppo-gamma0.999", "none", "final_ret", True)]
-    plan += [("S1 return", "cppo-code", "ppo-gamma0.999", "none", "best_ret_mean", True)]
-    for b in ("ppo", "trpo"):
-        plan += [
-            ("S1 return", "cppo-code", b, "none", m, True) for m in ("final_ret", "best_ret_mean")
-        ]
-    for fam, b in (
-        ("S2 robustness, matched discount", "ppo-gamma0.999"),
-        ("S3 robustness, as the paper compares", "ppo"),
-    ):
-        for d in ds:
-            plan += [
-                (fam, "cppo-code", b, d, "ret_disturbed", True),
-                (fam, "cppo-code", b, d, "drop", False),
-            ]
-    for t, b in (("ppo-gamma0.999", "ppo"), ("cppo-code", "cppo-code-gamma0.99")):
-        plan += [("S4 the discount", t, b, "none", m, True) for m in ("final_ret", "best_ret_mean")]
-        plan += [("S4 the discount", t, b, d, "ret_disturbed", True) for d in ds]
-    plan += [
-        ("S5 what the bug does", "cppo-code-bug", "cppo-code", "none", m, True)
-        for m in ("final_ret", "best_ret_mean")
-    ]
-    plan += [("S5 what the bug does", "cppo-code-bug", "cppo-code", d, "drop", False) for d in ds]
-    plan += [
-        ("S6 the paper's numbers", "cppo-code-bug", "paper:cppo", "none", "best_ret_mean", True),
-        ("S6 the paper's numbers", "ppo", "paper:ppo", "none", "best_ret_mean", True),
-        ("S6 the paper's numbers", "cppo-code-bug", "ppo", "none", "best_ret_mean", True),
-    ]
-    return plan
-
-
-# Added after the study (issue: "from undecided to a bound"), so not part of its registered
-# plan: each family name says "exploratory", and they never change a registered family's rows.
-PAPER_HOPPER_EXPLORATORY = (
-    "E1 smoothed best-policy return (exploratory)",
-    "E2 the leads over ppo on final return (exploratory)",
-    "E3 who matches the paper's numbers (exploratory)",
-)
-
-
-def paper_hopper_exploratory_plan() -> list[tuple[str, str, str, str, str, bool]]:
-    """Rows added after the study, in :func:`paper_hopper_plan`'s form. E1: every registered
-    best-policy comparison between two cells again on the best 10-epoch mean return (the
-    maximum over single epochs favours unstable runs). E2: what the bug cell's and the
-    gamma-0.99 CPPO's final returns say against ``ppo``. E3: which other cells' best-policy
-    returns are as far from the paper's CPPO number as the bug cell's, and our TRPO against
-    the paper's."""
-    e1, e2, e3 = PAPER_HOPPER_EXPLORATORY
-    rows = [
-        (e1, t, b, d, "best_ret_smooth", True)
-        for fam, t, b, d, m, _ in paper_hopper_plan()
-        if m == "best_ret_mean" and not b.startswith("paper:") and fam != "primary"
-    ]
-    rows += [
-        (e2, "cppo-code-bug", "ppo", "none", "final_ret", True),
-        (e2, "cppo-code-gamma0.99", "ppo", "none", "final_ret", True),
-    ]
-    rows += [
-        (e3, t, "paper:cppo", "none", "best_ret_mean", True)
-        for t in ("cppo-code", "ppo-gamma0.999", "cppo-code-gamma0.99", "trpo", "ppo")
-    ]
-    rows += [(e3, "trpo", "paper:trpo", "none", "best_ret_mean", True)]
-    return rows
-
-
-def paper_hopper_cells() -> list[str]:
-    """The study's six cells, in the profile's order of the plan (targets and baselines of
-    :func:`paper_hopper_plan`, the paper's published numbers aside)."""
-    cells: list[str] = []
-    for _, t, b, *_ in paper_hopper_plan():
-        cells += [c for c in (t, b) if not c.startswith("paper:") and c not in cells]
-    return cells
-
-
+# -- a study's seeds and cells (its plan: paper_repro.plan; its rows: .planned) ------------------
 def complete_seeds(
     best: pd.DataFrame, evaluated: pd.DataFrame, cells: list[str], env: str = "Hopper-v5"
 ) -> list[int]:
@@ -907,74 +821,6 @@ def welch_against_published(values: np.ndarray, paper: tuple[float, float, int])
     return out
 
 
-def paper_hopper_claims(
-    best: pd.DataFrame, robust: pd.DataFrame, n_boot: int = N_BOOT
-) -> pd.DataFrame:
-    """The pre-registered analysis of ``paper-hopper`` (:func:`paper_hopper_plan`): one row per
-    planned comparison (:data:`CLAIM_COLUMNS`), with the plan's family in ``family`` and Holm's
-    correction within each secondary family (``p_holm``, ``verdict_corrected``); the primary
-    row is a single test, uncorrected. Planned rows whose runs are not there yet are left out,
-    so a partial grid gives the rows it can. After them, the exploratory families of
-    :func:`paper_hopper_exploratory_plan`, corrected within themselves. Every row carries its
-    effect and equivalence (:data:`EFFECT_COLUMNS`): exploratory too, since the margins were
-    declared after the study."""
-    env = "Hopper-v5"
-    rows = []
-    for fam, t, b, d, metric, higher in paper_hopper_plan() + paper_hopper_exploratory_plan():
-        df = (
-            best
-            if d == UNDISTURBED
-            else (robust[robust["disturbance"] == d] if not robust.empty else robust)
-        )
-        if df.empty:
-            continue
-        x = run_values(df, t, metric, env)
-        if b.startswith("paper:"):
-            if not x.size:
-                continue
-            stats = welch_against_published(x, PAPER_HOPPER_NUMBERS[b.split(":", 1)[1]])
-            stats.update(effect_columns(df, metric, t, "", []))  # no runs: no effect
-        else:
-            if not (x.size and run_values(df, b, metric, env).size):
-                continue
-            stats = compare(df, metric, t, b, [env], higher, n_boot)
-        claim = (
-            "paper_number"
-            if b.startswith("paper:")
-            else ("return" if d == UNDISTURBED else CLAIM_OF_DISTURBANCE.get(d, d))
-        )
-        row = _claim_row(claim if claim in CLAIM_TEXT else "return", env, d, metric, t, b, stats)
-        row["claim"] = claim
-        row["statement"] = PAPER_HOPPER_STATEMENTS.get(fam, row["statement"])
-        rows.append({**row, "family": fam})
-    out = pd.DataFrame(rows, columns=[*CLAIM_COLUMNS, "family"])
-    return correct_families(out, uncorrected=("primary",))
-
-
-# The study's families whose every row the Results spell out in numbers, decided or not.
-PAPER_HOPPER_SPELLED_OUT = (
-    "S5 what the bug does",
-    "S6 the paper's numbers",
-    "E2 the leads over ppo on final return (exploratory)",
-    "E3 who matches the paper's numbers (exploratory)",
-)
-
-PAPER_HOPPER_STATEMENTS = {
-    "primary": "at a matched discount (0.999), cppo-code's CVaR term gives a higher final return than PPO",
-    "S1 return": "cppo-code learns a better policy than PPO and TRPO on Hopper",
-    "S2 robustness, matched discount": "at a matched discount, cppo-code is more robust than PPO",
-    "S3 robustness, as the paper compares": "cppo-code (0.999) is more robust than PPO (0.99)",
-    "S4 the discount": "the same algorithm at gamma 0.999 beats itself at gamma 0.99",
-    "S5 what the bug does": "the whole-buffer bug (one env) makes cppo-code better: higher returns, smaller drops",
-    "S6 the paper's numbers": "our runs give the paper's Hopper numbers (Table 1)",
-    PAPER_HOPPER_EXPLORATORY[
-        0
-    ]: "cppo-code learns a better policy, on a stable best-policy measure",
-    PAPER_HOPPER_EXPLORATORY[1]: "the bug cell and cppo-code at 0.99 beat ppo on final return",
-    PAPER_HOPPER_EXPLORATORY[2]: "other cells give the paper's Hopper numbers too (Table 1)",
-}
-
-
 MASS_MODE_COLUMNS = ["env", "metric", "target", "baseline", "uniform", "authors", "same"]
 
 
@@ -1029,10 +875,10 @@ LITE_COMPARISON_COLUMNS = [
 def compare_with_lite(
     study: pd.DataFrame, lite: pd.DataFrame, env: str = "Hopper-v5"
 ) -> pd.DataFrame:
-    """Each row of the paper-hopper study (:func:`paper_hopper_claims`) beside the verdict the
-    lite grid reported for the same comparison on ``env`` (``lite``: rows of the lite claims and
-    ablation tables, as :func:`lite_verdicts` reads them), both
-    after their corrections, and what the study does to it: ``confirms`` (the same decided
+    """Each row of a study's claims (``study``: :func:`.planned.planned_claims`) beside the
+    verdict the lite grid reported for the same comparison on ``env`` (``lite``: rows of the
+    lite claims and ablation tables, as :func:`lite_verdicts` reads them), both after their
+    corrections, and what the study does to it: ``confirms`` (the same decided
     verdict), ``overturns`` (the opposite decided verdict), ``no longer decided`` (lite decided,
     the study not), ``decides`` (lite undecided, the study decided), ``leaves undecided``.
     Rows without a lite counterpart (the bug cell, the paper's numbers) are left out."""

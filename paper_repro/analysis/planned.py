@@ -171,11 +171,14 @@ def planned_claims(
             if not stats["n_target"]:
                 continue
         claim = (
-            "return"
+            "paper_number"
+            if r.kind == "paper"
+            else "return"
             if r.disturbance == UNDISTURBED
             else CLAIM_OF_DISTURBANCE.get(r.disturbance, r.disturbance)
         )
         section, statement = CLAIM_TEXT.get(claim, ("plan", ""))
+        statement = plan.statements.get(r.family, statement)
         rows.append(
             {
                 "claim": claim, "section": section, "statement": statement,
