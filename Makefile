@@ -35,7 +35,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check paper_repro tests benchmarks
+	$(BIN)/ruff check paper_repro tests benchmarks notebooks
 	$(BIN)/ruff format --check paper_repro tests benchmarks
 
 bench: $(STAMP)
