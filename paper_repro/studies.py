@@ -18,20 +18,34 @@ from typing import Any
 from paper_repro.algos import REGISTRY
 
 STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
-_STUDY_KEYS = {"notebooks", "own", "front_door"}
+_STUDY_KEYS = {"notebooks", "own", "front_door", "table1"}
+_TABLE1_KEYS = {"cell", "what", "paper"}
 _VARIANT_KEYS = {"algo", "label", "color"}
 _HEX = set("0123456789abcdefABCDEF")
 
 
 @dataclass(frozen=True)
+class Table1Cell:
+    """A row of a study's Table 1 at the paper's budget: the ``cell`` (an algorithm or a
+    variant of the profile), ``what`` it is in words, and the row of the paper's Table 1 it
+    stands beside (``paper``: one of :data:`paper_repro.plan.PAPER_ALGOS`, or "" for none)."""
+
+    cell: str
+    what: str
+    paper: str = ""
+
+
+@dataclass(frozen=True)
 class StudyFigures:
     """One study's figures: ``notebooks`` draw ``figures/<profile>/`` in order; ``own`` are
-    those run for this profile only; ``front_door``: the README's findings lead with it."""
+    those run for this profile only; ``front_door``: the README's findings lead with it;
+    ``table1``: the rows of its Table 1 beside the paper's, in order."""
 
     profile: str
     notebooks: tuple[str, ...]
     own: tuple[str, ...] = ()
     front_door: bool = False
+    table1: tuple[Table1Cell, ...] = ()
 
     @property
     def summary(self) -> str:
@@ -105,7 +119,8 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
         front = spec.get("front_door", False)
         if not isinstance(front, bool) or (front and not own):
             raise ValueError(f"{at}: front_door must be true or false, and needs an own notebook")
-        studies[profile] = StudyFigures(profile, tuple(notebooks), tuple(own), front)
+        table1 = _parse_table1(spec.get("table1", []), f"{at} table1")
+        studies[profile] = StudyFigures(profile, tuple(notebooks), tuple(own), front, table1)
     if sum(s.front_door for s in studies.values()) > 1:
         raise ValueError(f"{where}: front_door is true for more than one study")
     claimed = [nb for s in studies.values() for nb in s.own]
@@ -115,6 +130,37 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     if not all(isinstance(v, str) for v in readers.values()):
         raise ValueError(f"{where} [readers]: each value must be a profile name")
     return Studies(studies, dict(readers), _parse_variants(data.get("variants", {}), where))
+
+
+def _parse_table1(rows: Any, at: str) -> tuple[Table1Cell, ...]:
+    from paper_repro.plan import PAPER_ALGOS
+
+    if not isinstance(rows, list):
+        raise ValueError(f"{at}: must be an array of {{ cell, what, paper }} tables")
+    out = []
+    for i, row in enumerate(rows, 1):
+        if not isinstance(row, dict) or not {"cell", "what"} <= set(row) <= _TABLE1_KEYS:
+            got = sorted(row) if isinstance(row, dict) else row
+            raise ValueError(f"{at} #{i}: needs cell and what (paper optional); got {got}")
+        paper = row.get("paper", "")
+        if paper and paper not in PAPER_ALGOS:
+            raise ValueError(
+                f"{at} #{i}: paper must be a row of the paper's Table 1 ({', '.join(PAPER_ALGOS)});"
+                f" got {paper!r}"
+            )
+        out.append(Table1Cell(str(row["cell"]), str(row["what"]), paper))
+    return tuple(out)
+
+
+def table1_cells(profile: str, studies: Studies | None = None) -> tuple[Table1Cell, ...]:
+    """The Table 1 rows of ``profile``'s study; ValueError naming the file when it has none."""
+    study = (studies or load_studies()).studies.get(profile)
+    if study is None or not study.table1:
+        raise ValueError(
+            f"{STUDIES_FILE.name} gives no table1 for the profile {profile!r}: add "
+            f"[[studies.{profile}.table1]] rows (cell, what, paper)"
+        )
+    return study.table1
 
 
 def _parse_variants(data: dict[str, Any], where: str) -> dict[str, Variant]:

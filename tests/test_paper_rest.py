@@ -71,6 +71,7 @@ def test_the_five_task_table_joins_each_task_from_its_study_beside_the_paper_and
     import numpy as np
 
     from paper_repro.analysis.tables import PAPER_TABLE1, five_task_table1
+    from paper_repro.studies import table1_cells
 
     rng = np.random.default_rng(3)
     frames = []
@@ -84,7 +85,9 @@ def test_the_five_task_table_joins_each_task_from_its_study_beside_the_paper_and
     lite = pd.DataFrame({"algo": ["ppo"], "env_id": ["Ant-v5"], "seed": [0],
                          "best_ret_mean": [1234.4], "final_ret": [1000.0]})  # fmt: skip
     envs = ["Ant-v5", "Swimmer-v5", "Hopper-v5"]
-    table = five_task_table1(study, lite, envs).set_index(["algo", "source"])
+    cells = table1_cells("paper-rest")
+    assert [c.cell for c in cells] == ["ppo", "cppo-code"]
+    table = five_task_table1(study, lite, envs, cells).set_index(["algo", "source"])
     assert list(table.columns) == ["what", *envs]
     assert len(table) == 8  # two cells x (paper, lite, best, final)
     for algo in ("ppo", "cppo-code"):

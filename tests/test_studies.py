@@ -144,3 +144,34 @@ def test_a_bad_variant_says_what_is_wrong(spec, message):
         parse_studies({"variants": {"v": spec}})
     with pytest.raises(ValueError, match="ppo is an algorithm"):
         parse_studies({"variants": {"ppo": {"algo": "ppo", "label": "x", "color": "#000000"}}})
+
+
+def test_each_studys_table1_rows_are_cells_its_profile_trains_beside_real_paper_rows():
+    from paper_repro.analysis.tables import PAPER_TABLE1
+    from paper_repro.profiles import load_profile
+    from paper_repro.studies import table1_cells
+
+    studies = load_studies()
+    with_table = [s for s in studies.studies.values() if s.table1]
+    assert with_table  # the paper-budget studies have one
+    for study in with_table:
+        trained = set(load_profile(study.profile).algos)
+        cells = [c.cell for c in table1_cells(study.profile)]
+        assert set(cells) <= trained and len(cells) == len(set(cells)), study.profile
+        assert {c.paper for c in study.table1 if c.paper} <= set(PAPER_TABLE1)
+    with pytest.raises(ValueError, match="gives no table1 for the profile 'dose-hopper'"):
+        table1_cells("dose-hopper")
+
+
+@pytest.mark.parametrize(
+    "rows, message",
+    [
+        ([{"cell": "ppo"}], "needs cell and what"),
+        ([{"cell": "ppo", "what": "PPO", "paper": "sac"}], "paper must be a row of the paper's"),
+        ({"cell": "ppo"}, "must be an array"),
+    ],
+)
+def test_a_bad_table1_says_what_is_wrong(rows, message):
+    data = {"studies": {"s": {"notebooks": ["compute"], "table1": rows}}}
+    with pytest.raises(ValueError, match=message):
+        parse_studies(data)

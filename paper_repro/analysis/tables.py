@@ -38,6 +38,7 @@ from paper_repro.analysis.results import (
     undisturbed_level,
 )
 from paper_repro.disturbances import DISTURBANCES, is_mass
+from paper_repro.studies import Table1Cell
 
 # The paper's Table 1 (Ying et al., IJCAI-22, cppo-ijcai22.tex, table "performance_table"; the
 # means are also in docs/sources.md, "Published numbers"): best-policy return, mean +- std
@@ -835,15 +836,6 @@ def spearman_support(
     return pd.DataFrame(rows)
 
 
-# The paper-hopper cells, what each is, and the paper's Table 1 row it corresponds to (if any).
-PAPER_BUDGET_CELLS: tuple[tuple[str, str, str | None], ...] = (
-    ("ppo", "PPO, gamma 0.99 (the paper's baseline as run)", "ppo"),
-    ("ppo-gamma0.999", "PPO at CPPO's discount 0.999", None),
-    ("trpo", "TRPO", "trpo"),
-    ("cppo-code", "the authors' CPPO, bug fixed, gamma 0.999", None),
-    ("cppo-code-gamma0.99", "the authors' CPPO at gamma 0.99", None),
-    ("cppo-code-bug", "the authors' CPPO with its whole-buffer bug, one env (as run)", "cppo"),
-)
 PAPER_BUDGET_COLUMNS = ["algo", "what", "paper", "lite_best", "best", "final"]
 
 
@@ -866,35 +858,32 @@ def _paper_cell(paper_row: str | None, env_id: str) -> str:
 
 
 def paper_budget_table(
-    study: pd.DataFrame, lite: pd.DataFrame, env_id: str = "Hopper-v5"
+    study: pd.DataFrame,
+    lite: pd.DataFrame,
+    cells: Sequence[Table1Cell],
+    env_id: str = "Hopper-v5",
 ) -> pd.DataFrame:
     """Table 1's column for ``env_id`` at the paper's budget: per cell of the study
-    (:data:`PAPER_BUDGET_CELLS`), the paper's best-policy return (mean +- std, 10 seeds, for
+    (``cells``: its rows in ``notebooks/studies.toml``, :func:`paper_repro.studies.table1_cells`),
+    the paper's best-policy return (mean +- std, 10 seeds, for
     the cells that are the paper's rows), lite's (``lite``: :func:`.results.load_best` frames
     of the 1M grid, several folders concatenated) and the study's best-policy and final
     returns, each "mean +- std (n)". ``study`` and ``lite`` are :func:`.results.load_best`
     frames."""
     rows = [
         {
-            "algo": algo,
-            "what": what,
-            "paper": _paper_cell(paper_row, env_id),
-            "lite_best": _mean_std_cell(lite, algo, env_id, "best_ret_mean"),
-            "best": _mean_std_cell(study, algo, env_id, "best_ret_mean"),
-            "final": _mean_std_cell(study, algo, env_id, "final_ret"),
+            "algo": c.cell,
+            "what": c.what,
+            "paper": _paper_cell(c.paper, env_id),
+            "lite_best": _mean_std_cell(lite, c.cell, env_id, "best_ret_mean"),
+            "best": _mean_std_cell(study, c.cell, env_id, "best_ret_mean"),
+            "final": _mean_std_cell(study, c.cell, env_id, "final_ret"),
         }
-        for algo, what, paper_row in PAPER_BUDGET_CELLS
+        for c in cells
     ]
     return pd.DataFrame(rows, columns=PAPER_BUDGET_COLUMNS)
 
 
-# The cells of Table 1 at the paper's budget on all five tasks (paper-hopper's Hopper beside
-# paper-rest's four): (label, what it is, the paper's row it stands beside). The authors' CPPO
-# runs with their per-task settings; its Hopper number alone matches the paper's CPPO.
-FIVE_TASK_CELLS: tuple[tuple[str, str, str], ...] = (
-    ("ppo", "PPO (gamma 0.99)", "ppo"),
-    ("cppo-code", "CPPO, the authors' code and per-task settings", "cppo"),
-)
 # The rows of each cell: (source, what its numbers are).
 FIVE_TASK_SOURCES: tuple[tuple[str, str], ...] = (
     ("paper", "the paper: best policy, 10 seeds, 3M steps, MuJoCo -v3"),
@@ -904,23 +893,25 @@ FIVE_TASK_SOURCES: tuple[tuple[str, str], ...] = (
 )
 
 
-def five_task_table1(study: pd.DataFrame, lite: pd.DataFrame, envs: Sequence[str]) -> pd.DataFrame:
-    """Table 1 at the paper's budget over several tasks: for each cell of
-    :data:`FIVE_TASK_CELLS` one row per source (:data:`FIVE_TASK_SOURCES`), and one column per
+def five_task_table1(
+    study: pd.DataFrame, lite: pd.DataFrame, envs: Sequence[str], cells: Sequence[Table1Cell]
+) -> pd.DataFrame:
+    """Table 1 at the paper's budget over several tasks: for each of ``cells`` (a study's rows
+    in ``notebooks/studies.toml``, :func:`paper_repro.studies.table1_cells`) one row per source (:data:`FIVE_TASK_SOURCES`), and one column per
     env of ``envs``, each "mean ± std (n)" ("" where a source has no runs of the cell there).
     ``study``: :func:`.results.load_best` frames of the paper-budget studies, concatenated
     (each task from the study that ran it); ``lite``: the same of the 1M grid."""
     frames = {"lite": (lite, "best_ret_mean"), "best": (study, "best_ret_mean"),
               "final": (study, "final_ret")}  # fmt: skip
     rows = []
-    for algo, what, paper_row in FIVE_TASK_CELLS:
+    for c in cells:
         for source, _ in FIVE_TASK_SOURCES:
-            row = {"algo": algo, "what": what, "source": source}
+            row = {"algo": c.cell, "what": c.what, "source": source}
             for env_id in envs:
                 if source == "paper":
-                    row[env_id] = _paper_cell(paper_row, env_id)
+                    row[env_id] = _paper_cell(c.paper, env_id)
                 else:
                     df, value = frames[source]
-                    row[env_id] = _mean_std_cell(df, algo, env_id, value)
+                    row[env_id] = _mean_std_cell(df, c.cell, env_id, value)
             rows.append(row)
     return pd.DataFrame(rows, columns=["algo", "what", "source", *envs])
