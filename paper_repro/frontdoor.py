@@ -572,8 +572,8 @@ def update_readme(readme: str | os.PathLike, figures_dir: str | os.PathLike) -> 
 
 
 # -- the paper-budget study's section of docs/results.md ------------------------------------------
-STUDY_START = "<!-- paper-hopper:start -->"
-STUDY_END = "<!-- paper-hopper:end -->"
+STUDY_START = f"<!-- {STUDY_FIGURES}:start -->"  # docs/results.md's block of the front-door study
+STUDY_END = f"<!-- {STUDY_FIGURES}:end -->"
 
 
 def _seed_range(seeds: list[int]) -> str:
