@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from paper_repro import robustness_figures
+from paper_repro import robustness_figures, runfolder
 from paper_repro.runfolder import study_complete
 from paper_repro.studies import load_studies
 
@@ -241,7 +241,7 @@ def run_profile_figures(
     selected = {r.name for r in notebook_runs(only)}
     for profile, names in PROFILE_FIGURES.items():
         results = results_root / profile
-        if not (results / "runs").is_dir():
+        if not runfolder.has_runs(results):
             print(f"{profile}: no results in {results}; its figures are left as they are")
             continue
         runs = [r for r in notebook_runs(list(names)) if r.name in selected]

@@ -724,3 +724,75 @@ def spearman_figure(
     fig.suptitle(title, fontsize=10)
     fig.text(0.5, -0.01, note, ha="center", va="top", fontsize=8, wrap=True)
     return fig
+
+
+# The sources of a paper-budget panel, left to right: (source, x-axis label, the runs' column).
+BUDGET_SOURCES: tuple[tuple[str, str, str], ...] = (
+    ("paper", "paper\nbest", ""),
+    ("lite", "lite 1M\nbest", "best_ret_mean"),
+    ("best", "ours 3M\nbest", "best_ret_mean"),
+    ("final", "ours 3M\nfinal", "final_ret"),
+)
+
+
+def _cell_values(df: pd.DataFrame, cell: str, env_id: str, column: str) -> np.ndarray:
+    """The finite values of ``column`` over the runs of ``cell`` on ``env_id`` (none: empty)."""
+    if df.empty or column not in df:
+        return np.array([])
+    sel = (df["algo"] == cell) & (df["env_id"] == env_id)
+    return pd.to_numeric(df.loc[sel, column], errors="coerce").dropna().to_numpy(float)
+
+
+def budget_figure(
+    study: pd.DataFrame,
+    lite: pd.DataFrame,
+    envs: Sequence[str],
+    cells: Sequence[Any],
+    caption: str,
+) -> plt.Figure:
+    """Table 1 at the paper's budget as a figure: one panel per task of ``envs``; for each of
+    ``cells`` (:class:`paper_repro.studies.Table1Cell`) side by side, the paper's mean ± std
+    (a bar), and every run as a point: lite's best-policy return, ours and our final return
+    (:data:`BUDGET_SOURCES`), with the median of the points as a line. ``study`` and ``lite``
+    are :func:`paper_repro.analysis.results.load_best` frames; returns in the task's units."""
+    from paper_repro.analysis.results import env_family
+    from paper_repro.analysis.tables import PAPER_TABLE1
+
+    ncols = min(len(envs), 5)
+    nrows = -(-len(envs) // ncols)
+    fig, axes = panel_figure(nrows, ncols, legend_entries=len(cells))
+    width = 0.8 / max(len(cells), 1)
+    frames = {"lite": lite, "best": study, "final": study}
+    for ax, env_id in zip(axes.flat, envs, strict=False):
+        for k, cell in enumerate(cells):
+            offset = (k - (len(cells) - 1) / 2) * width
+            color = algo_color(cell.cell)
+            for x, (source, _, column) in enumerate(BUDGET_SOURCES):
+                if source == "paper":
+                    m, sd = PAPER_TABLE1.get(cell.paper, {}).get(env_family(env_id), (None, None))
+                    if m is not None:
+                        ax.errorbar(x + offset, m, yerr=sd, fmt="D", color=color, ms=4, capsize=3)
+                    continue
+                v = _cell_values(frames[source], cell.cell, env_id, column)
+                if len(v):
+                    jitter = np.linspace(-0.3, 0.3, len(v)) * width
+                    ax.plot(x + offset + jitter, v, "o", color=color, ms=3, alpha=0.6)
+                    ax.hlines(np.median(v), x + offset - width / 2.5, x + offset + width / 2.5,
+                              color=color, lw=1.5)  # fmt: skip
+        ax.set_xticks(range(len(BUDGET_SOURCES)), [s[1] for s in BUDGET_SOURCES], fontsize=7)
+        ax.set_xlim(-0.5, len(BUDGET_SOURCES) - 0.5)  # every source's place, with runs or not
+        ax.set_title(env_id, fontsize=9)
+        ax.set_ylabel("return", fontsize=8)
+    for ax in list(axes.flat)[len(envs) :]:
+        ax.axis("off")
+    for cell in cells:  # one legend entry per cell
+        axes.flat[0].plot([], [], "o", color=algo_color(cell.cell), label=algo_label(cell.cell))
+    fig.suptitle(
+        "Table 1 at the paper's budget: every run (points, median as a line) beside the paper's "
+        "mean ± std (10 seeds x 3M, -v3); best = best-policy return, final = last 10 % of "
+        f"epochs\n{caption}",
+        fontsize=9,
+    )
+    legend_below(fig, axes)
+    _record_layout(fig, "budget_figure")
+    return fig

@@ -74,6 +74,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -204,7 +205,10 @@ class Job:
 
     def run_dir(self, results: str | Path) -> Path:
         """``<results>/runs/<label>/<env>/seed<k>`` (or the same in the referenced folder)."""
-        root = Path(results) if self.reference is None else Path(results) / self.reference
+        if self.reference is None:
+            root = Path(results)
+        else:  # "<results>/../lite" resolves even before <results> itself exists
+            root = Path(os.path.normpath(Path(results) / self.reference))
         return root / RUNS / self.label / _safe_name(self.env_id) / f"seed{self.seed}"
 
 
@@ -278,6 +282,24 @@ class Profile:
             for seed in ref.seeds
             for name in ref.algos
         ]
+
+    def eval_settings(self, env_id: str) -> dict[str, Any]:
+        """How a run on ``env_id`` is evaluated, with every grid resolved for that env (None:
+        the disturbance's default grid). Two profiles with equal settings for an env give
+        its runs the same tables, whatever their other envs."""
+        if env_id not in self.envs:
+            raise ValueError(
+                f"{env_id!r} is not an env of profile {self.name!r}: {list(self.envs)}"
+            )
+        evals = [
+            {
+                "disturbance": e.disturbance, "levels": e.levels_for(env_id),
+                "episodes": e.episodes, "deterministic": e.deterministic,
+                "policies": list(e.policies), "alpha": e.alpha, "seed": e.seed,
+            }
+            for e in self.evaluations
+        ]  # fmt: skip
+        return {"evaluations": evals, "risk": None if self.risk is None else vars(self.risk)}
 
     def eval_fingerprint(self) -> str:
         """A hash of the evaluation settings; a run evaluated with other settings is redone."""
@@ -409,7 +431,7 @@ def parse_profile(
     if not isinstance(description, str):
         raise ValueError("description must be a string")
     variants = _variants(data.get("variants", {}))
-    algos = _algo_list(data["algos"], variants)
+    algos = _algo_list(data["algos"], variants, bool(data.get("reference")))
     envs = _str_list(data["envs"], "envs")
     for e in envs:
         _check_env_id(e)
@@ -444,8 +466,18 @@ def parse_profile(
     return Profile(**{**profile.__dict__, "evaluations": evaluations, "risk": risk, "plan": plan})
 
 
-def _algo_list(raw: Any, variants: Mapping[str, Variant]) -> tuple[str, ...]:
-    """The profile's ``algos``: algorithms and declared variants, every variant listed."""
+def _algo_list(raw: Any, variants: Mapping[str, Variant], reads: bool) -> tuple[str, ...]:
+    """The profile's ``algos``: algorithms and declared variants, every variant listed. Empty
+    only for a profile that ``reads`` runs of other folders (``[[reference]]``) and trains none."""
+    if raw == [] and reads:
+        if variants:
+            raise ValueError(f"variants {sorted(variants)} are declared but algos is empty")
+        return ()
+    if raw == []:
+        raise ValueError(
+            "algos is empty: list the algorithms to train, or read runs of other results "
+            "folders with [[reference]] tables (a profile that trains nothing)"
+        )
     algos = _str_list(raw, "algos")
     for a in algos:
         if a not in CONFIGS and a not in variants:

@@ -540,6 +540,18 @@ def read_manifest(results: str | Path) -> dict[str, Any]:
     return read_json(path, fix="run the sweep of its profile again to rebuild it")
 
 
+def has_runs(results: str | Path) -> bool:
+    """Whether a results folder holds runs: its own (``runs/``), or runs of other folders that
+    its manifest references (a profile that only reads)."""
+    results = Path(results)
+    if (results / RUNS).is_dir():
+        return True
+    try:
+        return any(e.get("reference") for e in read_manifest(results).get("jobs", []))
+    except ValueError:
+        return False
+
+
 def study_complete(results: str | Path) -> bool:
     """Whether ``results`` holds a manifest whose every job is evaluated."""
     try:

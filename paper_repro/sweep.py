@@ -36,6 +36,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import dataclasses
+import functools
 import json
 import multiprocessing
 import os
@@ -340,6 +341,36 @@ def _state_on_disk(run_dir: Path, fingerprint: str, needs_eval: bool) -> str:
     return "trained"
 
 
+def _swept_by(folder: Path) -> Profile:
+    """The profile that swept a results folder (its manifest's ``profile_path``), read once per
+    version of that manifest and profile file."""
+    path = Path(os.path.normpath(folder / runfolder.read_manifest(folder)["profile_path"]))
+    return _load_profile_cached(path.resolve(), path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=16)
+def _load_profile_cached(path: Path, mtime_ns: int) -> Profile:
+    return load_profile(path)
+
+
+def job_fingerprint(prof: Profile, job: Job, results: Path) -> str:
+    """The evaluation fingerprint a job's run must carry to count as evaluated: the profile's;
+    for a referenced run, also that of the profile that swept its folder (its manifest's
+    ``profile_path``) when that profile evaluates the run's env exactly as this one does
+    (:meth:`Profile.eval_settings`): a profile may read runs of two studies whose grids differ
+    on envs it does not take from them."""
+    own = prof.eval_fingerprint()
+    if job.reference is None:
+        return own
+    try:
+        other = _swept_by(Path(os.path.normpath(results / job.reference)))
+        same = other.eval_settings(job.env_id) == prof.eval_settings(job.env_id)
+    except (OSError, ValueError, KeyError, TypeError):
+        return own  # no profile to ask: the run must carry this profile's fingerprint
+    recorded = runfolder.eval_record(job.run_dir(results)).get("fingerprint")
+    return other.eval_fingerprint() if same and recorded != own else own
+
+
 def _group_signature(job: Job) -> str:
     """Jobs that may train in one seed group: the same label, algorithm, env, budget and config."""
     return json.dumps(
@@ -360,8 +391,9 @@ def _check_reference(entry: dict[str, Any], job: Job, run_dir: Path, prof: Profi
     elif entry["state"] == "trained":
         problem = (
             f"{where} was not evaluated with this profile's evaluation settings (fingerprint "
-            f"{prof.eval_fingerprint()}); make the [evaluate] and [risk] tables equal to its "
-            "profile's, or evaluate it there"
+            f"{prof.eval_fingerprint()}) or by a profile that evaluates {job.env_id} as this one"
+            " does; make the [evaluate] and [risk] tables equal to its profile's for that env,"
+            " or evaluate it there"
         )
     else:
         cfg = read_json(run_dir / runfolder.CONFIG)
@@ -711,7 +743,6 @@ def sweep_plan(
     """
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     results = Path(results if results is not None else default_results_dir(prof))
-    fingerprint = prof.eval_fingerprint()
     needs_eval = bool(prof.evaluations) or prof.risk is not None
     try:
         recorded = {e["id"]: e for e in runfolder.read_manifest(results).get("jobs", [])}
@@ -724,7 +755,7 @@ def sweep_plan(
             "id": j.key,
             "algo": j.algo,
             "run_dir": portable_path(run_dir, results),
-            "state": _state_on_disk(run_dir, fingerprint, needs_eval),
+            "state": _state_on_disk(run_dir, job_fingerprint(prof, j, results), needs_eval),
             "reference": bool(j.reference),
             "error": None,
         }
@@ -895,7 +926,9 @@ class _Sweep:
                 "env_id": j.env_id,
                 "seed": j.seed,
                 "run_dir": portable_path(run_dir, self.results),
-                "state": _state_on_disk(run_dir, self.fingerprint, self.needs_eval),
+                "state": _state_on_disk(
+                    run_dir, job_fingerprint(self.prof, j, self.results), self.needs_eval
+                ),
                 "error": None,
             }
             if j.reference:

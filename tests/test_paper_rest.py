@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pandas as pd
+import pytest
 import test_analysis as TA
 from test_sweep import toml_dumps
 
@@ -104,3 +105,54 @@ def test_the_five_task_table_joins_each_task_from_its_study_beside_the_paper_and
     assert table.loc[("ppo", "paper"), "Hopper-v5"] == "2726 ± 886 (10)"  # the paper's Table 1
     assert table.loc[("ppo", "lite"), "Ant-v5"] == "1234 (1)"  # one run: no std
     assert table.loc[("cppo-code", "lite"), "Ant-v5"] == ""
+
+
+def test_the_paper_budget_profile_reads_each_task_from_its_study_evaluated_alike():
+    """profiles/paper-budget.toml trains nothing and reads Hopper from paper-hopper and the
+    other four tasks from paper-rest; each read task is evaluated by its study exactly as this
+    profile would (else the sweep would refuse the runs), at the same budget and seeds."""
+    from paper_repro.profiles import load_profile
+    from paper_repro.studies import table1_cells
+
+    budget = load_profile("paper-budget")
+    assert budget.jobs() == [] and budget.total_steps == 3_000_000
+    read = {(j.env_id, j.label): j.reference for j in budget.reference_jobs()}
+    assert {e for e, _ in read} == set(budget.envs) and len(budget.envs) == 5
+    for (env_id, cell), folder in read.items():
+        study = load_profile(folder.removeprefix("../"))
+        assert cell in study.algos_for(env_id) and study.total_steps == budget.total_steps
+        assert study.eval_settings(env_id) == budget.eval_settings(env_id), (env_id, folder)
+        assert set(budget.seeds) <= set(study.seeds)
+    assert {c.cell for c in table1_cells("paper-budget")} == {c for _, c in read}
+
+
+def test_the_budget_figure_shows_every_run_beside_the_papers_number():
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from paper_repro.analysis.tables import PAPER_TABLE1
+    from paper_repro.plotting import budget_figure, overlapping_texts, text_boxes
+    from paper_repro.studies import Table1Cell
+
+    rng = np.random.default_rng(0)
+    envs = ["Ant-v5", "Hopper-v5"]
+    study = pd.DataFrame(
+        [{"algo": a, "env_id": "Hopper-v5", "seed": s, "best_ret_mean": rng.normal(3000, 100),
+          "final_ret": rng.normal(2500, 100)} for a in ("ppo", "cppo-code") for s in range(10)]
+    )  # fmt: skip
+    lite = study[study["seed"] < 3].assign(best_ret_mean=lambda d: d["best_ret_mean"] - 500)
+    cells = [Table1Cell("ppo", "PPO", "ppo"), Table1Cell("cppo-code", "CPPO", "cppo")]
+    fig = budget_figure(study, lite, envs, cells, "a caption")
+    panels = [ax for ax in fig.axes if ax.get_title()]
+    assert [ax.get_title() for ax in panels] == envs
+    for ax, env_id in zip(panels, envs, strict=True):
+        points = [ln for ln in ax.get_lines() if ln.get_marker() == "o" and len(ln.get_xdata())]
+        n_runs = sum(len(ln.get_ydata()) for ln in points)
+        # Ant has no runs (only the paper's two bars); Hopper: 3 lite + 10 best + 10 final, x 2.
+        assert n_runs == (0 if env_id == "Ant-v5" else 2 * (3 + 10 + 10)), env_id
+        bars = [c for c in ax.containers]
+        want = [PAPER_TABLE1[c.paper][env_id.split("-")[0]][0] for c in cells]
+        assert [b.lines[0].get_ydata()[0] for b in bars] == pytest.approx(want)
+        assert ax.get_xlim() == (-0.5, 3.5)  # every source has its place, with runs or not
+    assert not overlapping_texts(text_boxes(fig))
+    plt.close(fig)

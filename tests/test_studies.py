@@ -155,7 +155,8 @@ def test_each_studys_table1_rows_are_cells_its_profile_trains_beside_real_paper_
     with_table = [s for s in studies.studies.values() if s.table1]
     assert with_table  # the paper-budget studies have one
     for study in with_table:
-        trained = set(load_profile(study.profile).algos)
+        prof = load_profile(study.profile)  # its own cells, or those it reads elsewhere
+        trained = set(prof.algos) | {a for ref in prof.references for a in ref.algos}
         cells = [c.cell for c in table1_cells(study.profile)]
         assert set(cells) <= trained and len(cells) == len(set(cells)), study.profile
         assert {c.paper for c in study.table1 if c.paper} <= set(PAPER_TABLE1)

@@ -287,7 +287,7 @@ def test_overrides_are_layered_profile_env_algo():
     [
         ({"algoz": ["ppo"]}, "unknown key.*'algoz'"),
         ({"algos": ["ppo", "sac"]}, "unknown algorithm 'sac'"),
-        ({"algos": []}, "algos must be a non-empty list"),
+        ({"algos": []}, "algos is empty: list the algorithms to train"),
         ({"envs": ["Hopper-v9"]}, "envs: unknown or unavailable environment 'Hopper-v9'"),
         ({"envs": ["no_such_module:X-v0"]}, "cannot import module"),
         ({"seeds": [0, -1]}, "seeds must be"),

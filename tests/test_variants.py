@@ -132,3 +132,65 @@ def test_variants_and_referenced_runs_in_a_sweep_and_its_tables(tmp_path):
     assert "not evaluated with this profile's evaluation settings" in err
     assert "ppo/Hopper-v5/seed0" not in stages_run(tmp_path / "abl")
     assert {p.name: p.stat().st_mtime_ns for p in base_run.rglob("*") if p.is_file()} == before
+
+
+def test_a_profile_that_only_reads_takes_each_task_from_the_study_that_evaluated_it_alike(
+    tmp_path,
+):
+    """A profile with no algorithms of its own reads Hopper from one folder and Swimmer from
+    another. The second was swept by a profile that writes its grid another way (its
+    fingerprint differs) and evaluates Swimmer as the reader does: its runs count as
+    evaluated. Once the reader's Swimmer grid differs, they fail, saying why."""
+    hop = tiny_profile(name="hop", algos=["ppo"])
+    swim = tiny_profile(name="swim", algos=["ppo"], envs=["Swimmer-v5"])
+    swim["evaluate"]["noise"] = {"levels": {"default": [0.3], "Swimmer-v5": [0.2]}}
+    for prof in (hop, swim):
+        path = write_profile(tmp_path, prof, f"{prof['name']}.toml")
+        assert sweep(path, results=tmp_path / prof["name"], progress=False).ok
+    reader = tiny_profile(
+        name="reader",
+        algos=[],
+        envs=["Hopper-v5", "Swimmer-v5"],
+        reference=[
+            {"results": "hop", "algos": ["ppo"], "envs": ["Hopper-v5"]},
+            {"results": "swim", "algos": ["ppo"], "envs": ["Swimmer-v5"]},
+        ],
+    )
+    a, b = (parse_profile(p) for p in (reader, swim))
+    assert a.eval_fingerprint() != b.eval_fingerprint()
+    assert a.eval_settings("Swimmer-v5") == b.eval_settings("Swimmer-v5")
+    assert a.jobs() == [] and len(a.reference_jobs()) == 2
+    stamps = {p: p.stat().st_mtime_ns for p in tmp_path.glob("[hs]*/runs/**/*") if p.is_file()}
+    path = write_profile(tmp_path, reader, "reader.toml")
+    out = sweep(path, results=tmp_path / "reader", progress=False)
+    assert out.ok, out.manifest
+    assert out.ran == {"ppo/Hopper-v5/seed0": [], "ppo/Swimmer-v5/seed0": []}  # read only
+    noise = R.load_eval(tmp_path / "reader", "noise")
+    assert sorted(noise["env_id"]) == ["Hopper-v5", "Swimmer-v5"]
+    swim_noise = R.load_eval(tmp_path / "swim", "noise")
+    pd.testing.assert_frame_equal(
+        noise[noise["env_id"] == "Swimmer-v5"].drop(columns="run_dir").reset_index(drop=True),
+        swim_noise.drop(columns="run_dir"),
+    )
+    assert R.results_path("reader", tmp_path / "reader") == tmp_path / "reader"
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing written there
+
+    reader["evaluate"]["noise"]["levels"] = {"default": [0.2], "Swimmer-v5": [0.3]}
+    write_profile(tmp_path, reader, "reader.toml")
+    out = sweep(path, results=tmp_path / "reader", progress=False)
+    assert out.failed == ["ppo/Swimmer-v5/seed0"]
+    err = {j["id"]: j for j in manifest(tmp_path / "reader")["jobs"]}["ppo/Swimmer-v5/seed0"]
+    assert "or by a profile that evaluates Swimmer-v5 as this one does" in err["error"]
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"algos": []}, "algos is empty: list the algorithms to train, or read runs"),
+        ({"algos": [], "reference": [{"results": "b", "algos": ["ppo"]}], "variants": VARIANTS},
+         "declared but algos is empty"),
+    ],
+)  # fmt: skip
+def test_an_empty_algos_list_needs_references_and_no_variants(changes, match):
+    with pytest.raises(ValueError, match=match):
+        parse_profile(tiny_profile(**changes))

@@ -130,9 +130,10 @@ def results_path(
     Raises FileNotFoundError, saying how to make it, if the folder holds no runs.
     """
     path = Path(results_dir) if results_dir is not None else Path(base) / "results" / profile
-    if not (path / runfolder.RUNS).is_dir():
+    if not runfolder.has_runs(path):
         raise FileNotFoundError(
-            f"no results in {path} (no runs/ folder); make them with "
+            f"no results in {path} (no runs/ folder, nor a manifest reading other folders' runs);"
+            " make them with "
             f"`paper-repro sweep --profile {profile}` or pass results_dir"
         )
     return path
