@@ -335,7 +335,7 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
     figures = Path(figures_dir)
     claims = _with_verdicts(read_table(_read(figures, CLAIMS_TABLE)))
     header = "| the paper's claim | " + " | ".join(TARGETS.values()) + " |"
-    study = _study_lines(figures)
+    study = _study_lines(figures) + _other_study_lines(figures)
     lines = [*study, ""] if study else []
     lines += [
         f"**On the lite grid**, the detail ({_caption(figures)}): ✓ holds, ✗ does not hold, "
@@ -434,6 +434,32 @@ def _study_lines(figures: Path) -> list[str]:
     else:
         lines.append(f"- {summary.get('primary_sentence', '')}")
     return lines + _study_reading(summary)
+
+
+def _other_study_lines(figures: Path) -> list[str]:
+    """One line for the other pre-registered studies (those of ``notebooks/studies.toml`` with
+    a ``question``): the ones still running with their runs so far, each complete one with its
+    primary in its notebook's words (``<own>_summary.json``'s ``primary_sentence``)."""
+    running, done = [], []
+    for s in load_studies().studies.values():
+        if not s.question or s.front_door:
+            continue
+        path = figures / s.profile / s.summary
+        summary = json.loads(path.read_text()) if path.is_file() else {}
+        finished, total = sum(summary.get("finished_runs", {}).values()), study_runs(s.profile)
+        link = f"[`{s.profile}`](profiles/{s.profile}.toml)"
+        if finished < total or not summary.get("primary_sentence"):
+            running.append(f"{link}: {s.question} {finished} of {total} runs")
+        else:
+            done.append(f"- {link} ({total} runs, pre-registered): {s.question} "
+                        + summary["primary_sentence"])  # fmt: skip
+    if running:
+        done.append(
+            "- **Pre-registered and running** (no verdict before every run is in): "
+            + "; ".join(running)
+            + "."
+        )
+    return done
 
 
 def _pct(x: float) -> str:

@@ -18,7 +18,7 @@ from typing import Any
 from paper_repro.algos import REGISTRY
 
 STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
-_STUDY_KEYS = {"notebooks", "own", "front_door", "table1"}
+_STUDY_KEYS = {"notebooks", "own", "front_door", "table1", "question"}
 _TABLE1_KEYS = {"cell", "what", "paper"}
 _VARIANT_KEYS = {"algo", "label", "color"}
 _HEX = set("0123456789abcdefABCDEF")
@@ -39,13 +39,15 @@ class Table1Cell:
 class StudyFigures:
     """One study's figures: ``notebooks`` draw ``figures/<profile>/`` in order; ``own`` are
     those run for this profile only; ``front_door``: the README's findings lead with it;
-    ``table1``: the rows of its Table 1 beside the paper's, in order."""
+    ``table1``: the rows of its Table 1 beside the paper's, in order; ``question``: what a
+    pre-registered study asks, in plain words (the README's findings name it with its state)."""
 
     profile: str
     notebooks: tuple[str, ...]
     own: tuple[str, ...] = ()
     front_door: bool = False
     table1: tuple[Table1Cell, ...] = ()
+    question: str = ""
 
     @property
     def summary(self) -> str:
@@ -120,7 +122,12 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
         if not isinstance(front, bool) or (front and not own):
             raise ValueError(f"{at}: front_door must be true or false, and needs an own notebook")
         table1 = _parse_table1(spec.get("table1", []), f"{at} table1")
-        studies[profile] = StudyFigures(profile, tuple(notebooks), tuple(own), front, table1)
+        question = spec.get("question", "")
+        if not isinstance(question, str) or (question and not own):
+            raise ValueError(f"{at}: question must be a string, and needs an own notebook")
+        studies[profile] = StudyFigures(
+            profile, tuple(notebooks), tuple(own), front, table1, question
+        )
     if sum(s.front_door for s in studies.values()) > 1:
         raise ValueError(f"{where}: front_door is true for more than one study")
     claimed = [nb for s in studies.values() for nb in s.own]

@@ -137,7 +137,8 @@ def test_the_readmes_findings_are_those_of_the_shipped_figures():
         "paper_repro.frontdoor.update_readme) to rewrite them"
     )
     lines = [line for line in block.splitlines() if line.strip()]
-    assert 5 <= len(lines) <= 16
+    # the front-door study (4), the other pre-registered studies (1-2), lite's table (8), notes
+    assert 5 <= len(lines) <= 18
     assert max(len(line.split()) for line in lines if not line.startswith("|")) <= 95
 
 
@@ -370,3 +371,29 @@ def test_the_findings_begin_with_the_studys_answer_when_its_figures_are_there(tm
     assert lines[1] == "- **Primary**: x."  # a summary without the effect: its sentence alone
     assert any(line.startswith("**On the lite grid**") for line in lines[2:])
     assert "## At the paper's budget: Hopper" in (REPO / "docs" / "results.md").read_text()
+
+
+def test_the_findings_name_each_other_pre_registered_study_running_or_with_its_primary(tmp_path):
+    from paper_repro.frontdoor import _other_study_lines, study_runs
+    from paper_repro.studies import load_studies
+
+    studies = [s for s in load_studies().studies.values() if s.question and not s.front_door]
+    assert {s.profile for s in studies} >= {"dose-hopper", "paper-rest"}
+    first, other = studies[0], studies[1]
+    total = study_runs(first.profile)
+    (tmp_path / first.profile).mkdir()
+    summary = tmp_path / first.profile / first.summary
+    summary.write_text(json.dumps({"finished_runs": {"a": 3, "b": 4}, "primary_sentence": "P."}))
+    (line,) = _other_study_lines(tmp_path)
+    assert (
+        f"[`{first.profile}`](profiles/{first.profile}.toml): {first.question} 7 of {total}" in line
+    )
+    assert f"{other.question} 0 of {study_runs(other.profile)} runs" in line  # no figures yet
+    assert "P." not in line  # a partial study's interim primary is not a finding
+    summary.write_text(json.dumps({"finished_runs": {"a": total}, "primary_sentence": "P."}))
+    done, running = _other_study_lines(tmp_path)
+    assert (
+        done
+        == f"- [`{first.profile}`](profiles/{first.profile}.toml) ({total} runs, pre-registered): {first.question} P."
+    )
+    assert first.profile not in running and other.profile in running
