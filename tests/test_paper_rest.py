@@ -156,3 +156,32 @@ def test_the_budget_figure_shows_every_run_beside_the_papers_number():
         assert ax.get_xlim() == (-0.5, 3.5)  # every source has its place, with runs or not
     assert not overlapping_texts(text_boxes(fig))
     plt.close(fig)
+
+
+def test_the_paper_budget_notebook_on_the_shipped_results_tabulates_what_is_there(tmp_path):
+    """The five-task table from the committed paper-budget folder (Hopper read from
+    paper-hopper so far): each cell's Hopper numbers are those of paper-hopper's runs, a task
+    without runs is empty, and the paper's row is there for every task."""
+    import numpy as np
+
+    from paper_repro.analysis import results as R
+
+    repo = NOTEBOOKS.parent
+    figures = tmp_path / "figures"
+    run_notebook(
+        NOTEBOOKS / "paper_budget.ipynb",
+        {"figures_dir": str(figures), "quick": True,
+         "results_dir": str(repo / "results" / "paper-budget"),
+         "lite_results_dirs": [str(repo / "results" / "lite")]},
+        out_dir=tmp_path / "build",
+    )  # fmt: skip
+    table = pd.read_csv(figures / "paper_budget_table.csv", keep_default_na=False)
+    assert list(table.columns)[:3] == ["algo", "what", "source"] and len(table) == 8
+    hopper = R.load_best(repo / "results" / "paper-hopper")
+    for algo in ("ppo", "cppo-code"):
+        v = hopper.loc[hopper["algo"] == algo, "best_ret_mean"].to_numpy()
+        row = table[(table["algo"] == algo) & (table["source"] == "best")].iloc[0]
+        assert row["Hopper-v5"] == f"{v.mean():.0f} ± {np.std(v, ddof=1):.0f} ({len(v)})"
+        assert (table.loc[table["source"] == "paper", "Ant-v5"] != "").all()
+    for ext in ("png", "pdf", "md"):
+        assert (figures / f"paper_budget.{ext}").stat().st_size > 0
