@@ -49,7 +49,18 @@ def study_runs(profile: str = STUDY_FIGURES) -> int:
     return len(load_profile(profile).jobs())
 
 
-STUDY_EVIDENCE = "docs/results.md#at-the-papers-budget-hopper"
+STUDY_EVIDENCE = _FRONT_STUDY.evidence if _FRONT_STUDY else ""
+
+
+def study_design(profile: str) -> str:
+    """A profile's design in words: ``"Hopper, 10 seeds x 3M steps"``."""
+    from paper_repro.profiles import load_profile
+
+    prof = load_profile(profile)
+    envs = ", ".join(_short_env(e) for e in prof.envs)
+    return f"{envs}, {len(prof.seeds)} seeds x {prof.total_steps / 1e6:g}M steps"
+
+
 # What the study does to a lite verdict (claims.compare_with_lite), the decided changes first.
 LITE_OUTCOMES = ("overturns", "no longer decided", "confirms", "decides", "leaves undecided")
 CLAIMS_TABLE = "claims.csv"
@@ -408,11 +419,10 @@ def _study_lines(figures: Path) -> list[str]:
         return []
     summary = json.loads(path.read_text())
     done = sum(summary.get("finished_runs", {}).values())
+    front = _FRONT_STUDY
     lines = [
-        f"**At the paper's budget** (Hopper, 10 seeds x 3M steps, {done} of {study_runs()} runs, "
-        f"pre-registered; [evidence]({STUDY_EVIDENCE})). The question: does the CVaR term of "
-        "the authors' CPPO (`cppo-code`) raise the final return over PPO run at the same "
-        "discount (gamma 0.999)?"
+        f"**{front.title}** ({study_design(front.profile)}, {done} of {study_runs()} runs, "
+        f"pre-registered; [evidence]({front.evidence})). The question: {front.question}"
     ]
     primary = (summary.get("primary") or [{}])[0]
     effect = primary.get("effect")

@@ -18,7 +18,7 @@ from typing import Any
 from paper_repro.algos import REGISTRY
 
 STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
-_STUDY_KEYS = {"notebooks", "own", "front_door", "table1", "question"}
+_STUDY_KEYS = {"notebooks", "own", "front_door", "table1", "question", "title", "evidence"}
 _TABLE1_KEYS = {"cell", "what", "paper"}
 _VARIANT_KEYS = {"algo", "label", "color"}
 _HEX = set("0123456789abcdefABCDEF")
@@ -40,7 +40,9 @@ class StudyFigures:
     """One study's figures: ``notebooks`` draw ``figures/<profile>/`` in order; ``own`` are
     those run for this profile only; ``front_door``: the README's findings lead with it;
     ``table1``: the rows of its Table 1 beside the paper's, in order; ``question``: what a
-    pre-registered study asks, in plain words (the README's findings name it with its state)."""
+    pre-registered study asks, in plain words (the README's findings name it with its state);
+    ``title`` and ``evidence`` (a link into docs/): how the front-door study's answer is
+    headed in the README."""
 
     profile: str
     notebooks: tuple[str, ...]
@@ -48,6 +50,8 @@ class StudyFigures:
     front_door: bool = False
     table1: tuple[Table1Cell, ...] = ()
     question: str = ""
+    title: str = ""
+    evidence: str = ""
 
     @property
     def summary(self) -> str:
@@ -125,8 +129,13 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
         question = spec.get("question", "")
         if not isinstance(question, str) or (question and not own):
             raise ValueError(f"{at}: question must be a string, and needs an own notebook")
+        title, evidence = spec.get("title", ""), spec.get("evidence", "")
+        if not isinstance(title, str) or not isinstance(evidence, str) or evidence[:1] == "/":
+            raise ValueError(f"{at}: title and evidence must be strings, evidence a relative link")
+        if front and not (title and question and evidence):
+            raise ValueError(f"{at}: the front-door study needs a title, a question and evidence")
         studies[profile] = StudyFigures(
-            profile, tuple(notebooks), tuple(own), front, table1, question
+            profile, tuple(notebooks), tuple(own), front, table1, question, title, evidence
         )
     if sum(s.front_door for s in studies.values()) > 1:
         raise ValueError(f"{where}: front_door is true for more than one study")

@@ -33,7 +33,7 @@ def test_the_shipped_file_names_real_notebooks_and_real_profiles():
 def test_a_new_study_in_the_file_reaches_the_figures_run_and_the_front_door(tmp_path):
     text = STUDIES_FILE.read_text().replace("front_door = true\n", "")
     text += '\n[studies.my-study]\nnotebooks = ["compute", "my_study"]\nown = ["my_study"]\n'
-    text += "front_door = true\n"
+    text += 'front_door = true\ntitle = "Mine"\nquestion = "does it?"\nevidence = "docs/x.md"\n'
     path = tmp_path / "studies.toml"
     path.write_text(text)
     studies = load_studies(path)
@@ -56,7 +56,24 @@ def test_a_new_study_in_the_file_reaches_the_figures_run_and_the_front_door(tmp_
         ),
         ({"studies": {"a": {"notebooks": ["x"], "front_door": True}}}, "needs an own notebook"),
         (
-            {"studies": {k: {"notebooks": [k], "own": [k], "front_door": True} for k in "ab"}},
+            {"studies": {"a": {"notebooks": ["x"], "own": ["x"], "front_door": True}}},
+            "needs a title, a question and evidence",
+        ),
+        ({"studies": {"a": {"notebooks": ["x"], "evidence": "/abs"}}}, "a relative link"),
+        (
+            {
+                "studies": {
+                    k: {
+                        "notebooks": [k],
+                        "own": [k],
+                        "front_door": True,
+                        "title": "t",
+                        "question": "q",
+                        "evidence": "e",
+                    }
+                    for k in "ab"
+                }
+            },
             "more than one study",
         ),
         (
