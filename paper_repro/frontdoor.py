@@ -67,11 +67,7 @@ CLAIMS_TABLE = "claims.csv"
 CLAIMS_SUMMARY = "claims_summary.json"
 ABLATION_SUMMARY = "ablation_discount_summary.json"
 CORRECTED = "verdict_corrected"  # preferred over "verdict" where a row has it
-TARGETS = {
-    "cppo": "`cppo` (Appendix A)",
-    "cppo-tuned": "`cppo-tuned` (its tuned step sizes)",
-    "cppo-code": "`cppo-code` (the authors' code)",
-}
+TARGETS = {t.cell: t.label for t in load_studies().targets}  # the table's columns
 # The paper's claims about CPPO, in its order: claim id of claims.csv -> the table's row label.
 # "return" is read pooled over the tasks (best-policy return against every baseline), the
 # robustness claims task by task (the return under the disturbance against PPO's).

@@ -71,13 +71,36 @@ class Variant:
 
 
 @dataclass(frozen=True)
+class ClaimTarget:
+    """A CPPO whose paper claims are tested against every baseline (``cell``: an algorithm or
+    variant), with its column ``label`` in the README's table."""
+
+    cell: str
+    label: str
+
+
+@dataclass(frozen=True)
+class AblationComparison:
+    """One comparison of the discount ablation's 2 x 2: ``claim`` (cvar_term or discount),
+    ``target`` against ``baseline``, and the discounts it compares, in words."""
+
+    claim: str
+    target: str
+    baseline: str
+    compared: str
+
+
+@dataclass(frozen=True)
 class Studies:
     """All of ``studies.toml``: the studies in file order, ``readers`` (notebook -> the
-    profile whose results it reads) and the named variants' labels and colours."""
+    profile whose results it reads), the named variants' labels and colours, and the paper's
+    claims as tested: their CPPO ``targets`` and the ``discount_ablation``'s comparisons."""
 
     studies: dict[str, StudyFigures]
     readers: dict[str, str]
     variants: dict[str, Variant] = field(default_factory=dict)
+    targets: tuple[ClaimTarget, ...] = ()
+    discount_ablation: tuple[AblationComparison, ...] = ()
 
     def display_order(self) -> tuple[str, ...]:
         """Every algorithm in the registry's order (the paper's), each followed by its listed
@@ -102,10 +125,10 @@ class Studies:
 def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     """Check and build :class:`Studies` from the parsed TOML ``data``; a ValueError says what is
     wrong and where."""
-    unknown = sorted(set(data) - {"studies", "readers", "variants"})
+    unknown = sorted(set(data) - {"studies", "readers", "variants", "claims"})
     if unknown:
         raise ValueError(
-            f"{where}: unknown table(s) {unknown}; allowed: studies, readers, variants"
+            f"{where}: unknown table(s) {unknown}; allowed: studies, readers, variants, claims"
         )
     studies = {}
     for profile, spec in data.get("studies", {}).items():
@@ -145,7 +168,42 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     readers = data.get("readers", {})
     if not all(isinstance(v, str) for v in readers.values()):
         raise ValueError(f"{where} [readers]: each value must be a profile name")
-    return Studies(studies, dict(readers), _parse_variants(data.get("variants", {}), where))
+    targets, ablation = _parse_claims(data.get("claims", {}), f"{where} [claims]")
+    return Studies(
+        studies, dict(readers), _parse_variants(data.get("variants", {}), where), targets, ablation
+    )
+
+
+def _rows(rows: Any, keys: tuple[str, ...], at: str) -> list[dict[str, str]]:
+    """An array of tables, each with exactly ``keys``, every value a non-empty string."""
+    if not isinstance(rows, list) or not all(
+        isinstance(r, dict)
+        and set(r) == set(keys)
+        and all(isinstance(v, str) and v for v in r.values())
+        for r in rows
+    ):
+        raise ValueError(f"{at}: must be an array of {{ {', '.join(keys)} }} tables of strings")
+    return rows
+
+
+def _parse_claims(
+    data: Any, at: str
+) -> tuple[tuple[ClaimTarget, ...], tuple[AblationComparison, ...]]:
+    if not isinstance(data, dict) or (bad := sorted(set(data) - {"targets", "discount_ablation"})):
+        raise ValueError(f"{at}: a table of targets and discount_ablation; unknown: {bad}")
+    targets = _rows(data.get("targets", []), ("cell", "label"), f"{at} targets")
+    ablation = _rows(
+        data.get("discount_ablation", []),
+        ("claim", "target", "baseline", "compared"),
+        f"{at} discount_ablation",
+    )
+    for r in ablation:
+        if r["claim"] not in ("cvar_term", "discount"):
+            raise ValueError(f"{at} discount_ablation: claim must be cvar_term or discount")
+    return (
+        tuple(ClaimTarget(**r) for r in targets),
+        tuple(AblationComparison(**r) for r in ablation),
+    )
 
 
 def _parse_table1(rows: Any, at: str) -> tuple[Table1Cell, ...]:

@@ -193,3 +193,33 @@ def test_a_bad_table1_says_what_is_wrong(rows, message):
     data = {"studies": {"s": {"notebooks": ["compute"], "table1": rows}}}
     with pytest.raises(ValueError, match=message):
         parse_studies(data)
+
+
+def test_the_claims_targets_and_the_ablations_cells_are_those_the_profiles_train():
+    from paper_repro.profiles import load_profile
+
+    studies = load_studies()
+    lite = load_profile("lite")
+    assert [t.cell for t in studies.targets] and {t.cell for t in studies.targets} <= set(
+        lite.algos
+    )
+    abl = load_profile("ablation-discount")
+    cells = set(abl.algos) | {a for ref in abl.references for a in ref.algos}
+    pairs = {(c.target, c.baseline) for c in studies.discount_ablation}
+    assert len(pairs) == 4 and {x for p in pairs for x in p} == cells  # the 2 x 2, nothing else
+    hopper = set(load_profile("paper-hopper").algos)
+    assert cells <= hopper  # so the study's discount family reads the same four cells
+
+
+@pytest.mark.parametrize(
+    "claims, message",
+    [
+        ({"targets": [{"cell": "cppo"}]}, r"targets: must be an array of \{ cell, label \}"),
+        ({"discount_ablation": [{"claim": "x", "target": "a", "baseline": "b", "compared": "c"}]},
+         "claim must be cvar_term or discount"),
+        ({"target": []}, r"unknown: \['target'\]"),
+    ],
+)  # fmt: skip
+def test_a_bad_claims_table_says_what_is_wrong(claims, message):
+    with pytest.raises(ValueError, match=message):
+        parse_studies({"claims": claims})

@@ -38,12 +38,12 @@ from paper_repro.analysis.stats import (
 )
 from paper_repro.analysis.tables import markdown_table
 from paper_repro.disturbances import DISTURBANCES, UNDISTURBED
+from paper_repro.studies import load_studies
 
-TARGETS = (
-    "cppo",
-    "cppo-tuned",
-    "cppo-code",
-)  # the paper's method (ours, and the authors' code variant)
+# The CPPOs whose claims are tested (notebooks/studies.toml [claims]; outside the repository
+# the registry's methods).
+_CLAIMS = load_studies()
+TARGETS = tuple(t.cell for t in _CLAIMS.targets) or with_role("method")
 
 
 BASELINES = with_role("baseline")  # the paper's baselines, in the registry's order
@@ -114,14 +114,10 @@ CLAIM_TEXT: dict[str, tuple[str, str]] = {
     ),
 }
 
-# The discount ablation's 2 x 2 design (profile ablation-discount; cppo-code runs gamma 0.999
-# on Hopper and Swimmer by the authors' settings, ppo 0.99 by SpinningUp's):
+# The discount ablation's 2 x 2 design (notebooks/studies.toml [claims]):
 # (claim, target, baseline, the discount(s) compared).
-DISCOUNT_ABLATION: tuple[tuple[str, str, str, str], ...] = (
-    ("cvar_term", "cppo-code", "ppo-gamma0.999", "both 0.999"),
-    ("cvar_term", "cppo-code-gamma0.99", "ppo", "both 0.99"),
-    ("discount", "ppo-gamma0.999", "ppo", "ppo: 0.999 vs 0.99"),
-    ("discount", "cppo-code", "cppo-code-gamma0.99", "cppo-code: 0.999 vs 0.99"),
+DISCOUNT_ABLATION: tuple[tuple[str, str, str, str], ...] = tuple(
+    (c.claim, c.target, c.baseline, c.compared) for c in _CLAIMS.discount_ablation
 )
 ABLATION_DISTURBANCES = (*ROBUSTNESS_DISTURBANCES, *STRONG_ATTACKS)
 
