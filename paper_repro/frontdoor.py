@@ -37,7 +37,8 @@ START = "<!-- findings:start -->"
 END = "<!-- findings:end -->"
 # The study the findings lead with (notebooks/studies.toml's front_door) and its summary file
 # (none outside the repository: then its findings are missing, as its figures would be).
-_FRONT_STUDY = load_studies().front_door
+_STUDIES = load_studies()
+_FRONT_STUDY = _STUDIES.front_door
 STUDY_FIGURES = _FRONT_STUDY.profile if _FRONT_STUDY else ""  # figures/<profile>/
 STUDY_SUMMARY = _FRONT_STUDY.summary if _FRONT_STUDY else "(no front-door study)"
 
@@ -47,9 +48,6 @@ def study_runs(profile: str = STUDY_FIGURES) -> int:
     from paper_repro.profiles import load_profile
 
     return len(load_profile(profile).jobs())
-
-
-STUDY_EVIDENCE = _FRONT_STUDY.evidence if _FRONT_STUDY else ""
 
 
 def study_design(profile: str) -> str:
@@ -67,7 +65,7 @@ CLAIMS_TABLE = "claims.csv"
 CLAIMS_SUMMARY = "claims_summary.json"
 ABLATION_SUMMARY = "ablation_discount_summary.json"
 CORRECTED = "verdict_corrected"  # preferred over "verdict" where a row has it
-TARGETS = {t.cell: t.label for t in load_studies().targets}  # the table's columns
+TARGETS = {t.cell: t.label for t in _STUDIES.targets}  # the table's columns
 # The paper's claims about CPPO, in its order: claim id of claims.csv -> the table's row label.
 # "return" is read pooled over the tasks (best-policy return against every baseline), the
 # robustness claims task by task (the return under the disturbance against PPO's).
@@ -447,7 +445,7 @@ def _other_study_lines(figures: Path) -> list[str]:
     a ``question``): the ones still running with their runs so far, each complete one with its
     primary in its notebook's words (``<own>_summary.json``'s ``primary_sentence``)."""
     running, done = [], []
-    for s in load_studies().studies.values():
+    for s in _STUDIES.studies.values():
         if not s.question or s.front_door:
             continue
         path = figures / s.profile / s.summary

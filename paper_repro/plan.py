@@ -167,7 +167,7 @@ def parse_plan(
         raise ValueError(
             f"the family {PRIMARY!r} must be one test; the plan gives it {len(primary)}"
         )
-    families = list(dict.fromkeys(r.family for r in rows))
+    families = Plan(float(margin), tuple(rows)).families
     named = {k: _family_list(data, k, families) for k in ("exploratory", "spelled_out")}
     if PRIMARY in named["exploratory"]:
         raise ValueError(

@@ -291,30 +291,19 @@ class Profile:
             raise ValueError(
                 f"{env_id!r} is not an env of profile {self.name!r}: {list(self.envs)}"
             )
-        evals = [
-            {
-                "disturbance": e.disturbance, "levels": e.levels_for(env_id),
-                "episodes": e.episodes, "deterministic": e.deterministic,
-                "policies": list(e.policies), "alpha": e.alpha, "seed": e.seed,
-            }
-            for e in self.evaluations
-        ]  # fmt: skip
-        return {"evaluations": evals, "risk": None if self.risk is None else vars(self.risk)}
+        return {
+            "evaluations": [_eval_spec(e, e.levels_for(env_id)) for e in self.evaluations],
+            "risk": _risk_spec(self.risk),
+        }
 
     def eval_fingerprint(self) -> str:
         """A hash of the evaluation settings; a run evaluated with other settings is redone."""
         spec = {
             "evaluations": [
                 {
-                    "disturbance": e.disturbance,
-                    "levels": {
-                        k: (list(v) if isinstance(v, tuple) else v) for k, v in e.levels.items()
-                    },
-                    "episodes": e.episodes,
-                    "deterministic": e.deterministic,
-                    "policies": list(e.policies),
-                    "alpha": e.alpha,
-                    "seed": e.seed,
+                    **_eval_spec(
+                        e, {k: list(v) if isinstance(v, tuple) else v for k, v in e.levels.items()}
+                    ),
                     # "authors" names a preset whose grid has changed before (it did once):
                     # its resolved levels are part of the fingerprint.
                     **(
@@ -325,17 +314,27 @@ class Profile:
                 }
                 for e in self.evaluations
             ],
-            "risk": None
-            if self.risk is None
-            else {
-                "episodes": self.risk.episodes,
-                "policies": list(self.risk.policies),
-                "deterministic": self.risk.deterministic,
-                "alpha": self.risk.alpha,
-                "seed": self.risk.seed,
-            },
+            "risk": _risk_spec(self.risk),
         }
         return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _eval_spec(e: EvalSpec, levels: Any) -> dict[str, Any]:
+    """One disturbance's evaluation settings as plain data, with ``levels`` as given."""
+    return {
+        "disturbance": e.disturbance, "levels": levels, "episodes": e.episodes,
+        "deterministic": e.deterministic, "policies": list(e.policies), "alpha": e.alpha,
+        "seed": e.seed,
+    }  # fmt: skip
+
+
+def _risk_spec(risk: RiskSpec | None) -> dict[str, Any] | None:
+    if risk is None:
+        return None
+    return {
+        "episodes": risk.episodes, "policies": list(risk.policies),
+        "deterministic": risk.deterministic, "alpha": risk.alpha, "seed": risk.seed,
+    }  # fmt: skip
 
 
 def _safe_name(env_id: str) -> str:

@@ -19,7 +19,6 @@ from paper_repro.algos import REGISTRY
 
 STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
 _STUDY_KEYS = {"notebooks", "own", "front_door", "table1", "question", "title", "evidence"}
-_TABLE1_KEYS = {"cell", "what", "paper"}
 _VARIANT_KEYS = {"algo", "label", "color"}
 _HEX = set("0123456789abcdefABCDEF")
 
@@ -174,15 +173,22 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     )
 
 
-def _rows(rows: Any, keys: tuple[str, ...], at: str) -> list[dict[str, str]]:
-    """An array of tables, each with exactly ``keys``, every value a non-empty string."""
+def _rows(
+    rows: Any, keys: tuple[str, ...], at: str, optional: tuple[str, ...] = ()
+) -> list[dict[str, str]]:
+    """An array of tables, each with every one of ``keys`` and maybe some of ``optional``,
+    every value a non-empty string."""
     if not isinstance(rows, list) or not all(
         isinstance(r, dict)
-        and set(r) == set(keys)
+        and set(keys) <= set(r) <= {*keys, *optional}
         and all(isinstance(v, str) and v for v in r.values())
         for r in rows
     ):
-        raise ValueError(f"{at}: must be an array of {{ {', '.join(keys)} }} tables of strings")
+        extra = f"; {', '.join(optional)} optional" if optional else ""
+        raise ValueError(
+            f"{at}: must be an array of {{ {', '.join(keys)} }} tables of strings (each needs "
+            f"{' and '.join(keys)}{extra})"
+        )
     return rows
 
 
@@ -209,21 +215,13 @@ def _parse_claims(
 def _parse_table1(rows: Any, at: str) -> tuple[Table1Cell, ...]:
     from paper_repro.plan import PAPER_ALGOS
 
-    if not isinstance(rows, list):
-        raise ValueError(f"{at}: must be an array of {{ cell, what, paper }} tables")
-    out = []
-    for i, row in enumerate(rows, 1):
-        if not isinstance(row, dict) or not {"cell", "what"} <= set(row) <= _TABLE1_KEYS:
-            got = sorted(row) if isinstance(row, dict) else row
-            raise ValueError(f"{at} #{i}: needs cell and what (paper optional); got {got}")
-        paper = row.get("paper", "")
-        if paper and paper not in PAPER_ALGOS:
+    for row in _rows(rows, ("cell", "what"), at, optional=("paper",)):
+        if row.get("paper", PAPER_ALGOS[0]) not in PAPER_ALGOS:
             raise ValueError(
-                f"{at} #{i}: paper must be a row of the paper's Table 1 ({', '.join(PAPER_ALGOS)});"
-                f" got {paper!r}"
+                f"{at}: paper must be a row of the paper's Table 1 ({', '.join(PAPER_ALGOS)});"
+                f" got {row['paper']!r}"
             )
-        out.append(Table1Cell(str(row["cell"]), str(row["what"]), paper))
-    return tuple(out)
+    return tuple(Table1Cell(**row) for row in rows)
 
 
 def table1_cells(profile: str, studies: Studies | None = None) -> tuple[Table1Cell, ...]:

@@ -15,6 +15,17 @@ from paper_repro.sweep import stages_run, sweep
 VARIANTS = {"ppo-g999": {"algo": "ppo", "overrides": {"gamma": 0.999}}}
 
 
+def assert_read_rows_are_the_sources(
+    read: pd.DataFrame, column: str, value: str, source: pd.DataFrame
+) -> None:
+    """The rows of a reading profile's table whose ``column`` is ``value`` are the source
+    folder's rows (``run_dir`` aside: it is relative to each folder)."""
+    pd.testing.assert_frame_equal(
+        read[read[column] == value].drop(columns="run_dir").reset_index(drop=True),
+        source.drop(columns="run_dir"),
+    )
+
+
 def with_variants(**changes) -> dict:
     prof = tiny_profile(algos=["ppo", "ppo-g999"], variants=VARIANTS)
     prof.update(changes)
@@ -109,11 +120,7 @@ def test_variants_and_referenced_runs_in_a_sweep_and_its_tables(tmp_path):
     assert runs.loc["ppo-g999", "base_algo"] == "ppo" and runs["done"].all()
     noise = R.load_eval(tmp_path / "abl", "noise")
     assert sorted(noise["algo"]) == ["ppo", "ppo-g999"]
-    base_noise = R.load_eval(tmp_path / "base", "noise")
-    pd.testing.assert_frame_equal(
-        noise[noise["algo"] == "ppo"].drop(columns="run_dir").reset_index(drop=True),
-        base_noise.drop(columns="run_dir"),
-    )
+    assert_read_rows_are_the_sources(noise, "algo", "ppo", R.load_eval(tmp_path / "base", "noise"))
     best = R.load_best(tmp_path / "abl")
     assert set(best["algo"]) == {"ppo", "ppo-g999"} and best["final_ret"].notna().all()
     # The variant trained at its own discount: its config says so.
@@ -168,10 +175,7 @@ def test_a_profile_that_only_reads_takes_each_task_from_the_study_that_evaluated
     noise = R.load_eval(tmp_path / "reader", "noise")
     assert sorted(noise["env_id"]) == ["Hopper-v5", "Swimmer-v5"]
     swim_noise = R.load_eval(tmp_path / "swim", "noise")
-    pd.testing.assert_frame_equal(
-        noise[noise["env_id"] == "Swimmer-v5"].drop(columns="run_dir").reset_index(drop=True),
-        swim_noise.drop(columns="run_dir"),
-    )
+    assert_read_rows_are_the_sources(noise, "env_id", "Swimmer-v5", swim_noise)
     assert R.results_path("reader", tmp_path / "reader") == tmp_path / "reader"
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing written there
 
