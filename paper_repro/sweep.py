@@ -704,12 +704,7 @@ def stamp_identity(results: str | Path) -> list[Path]:
 
     results = Path(results)
     changed = []
-    tables = (
-        sorted(results.glob("runs/**/eval/*.csv"))
-        + sorted(results.glob("runs/**/eval/cache/*.csv"))
-        + sorted(results.glob("eval/*.csv"))
-        + ([results / "risk.csv"] if (results / "risk.csv").is_file() else [])
-    )
+    tables = _tables_of(results)
     known: dict[tuple[str, str], dict[str, Any]] = {}
     for table in tables:
         df = read_table(table)
@@ -726,6 +721,69 @@ def stamp_identity(results: str | Path) -> list[Path]:
         write_table_atomic(table, df)
         changed.append(table)
     return changed
+
+
+def _tables_of(results: Path) -> list[Path]:
+    """Every evaluation and risk table of a results folder: per run, cached, merged."""
+    return (
+        sorted(results.glob("runs/**/eval/*.csv"))
+        + sorted(results.glob("runs/**/eval/cache/*.csv"))
+        + sorted(results.glob("eval/*.csv"))
+        + ([results / "risk.csv"] if (results / "risk.csv").is_file() else [])
+    )
+
+
+def strip_identity(results: str | Path) -> list[Path]:
+    """Undo :func:`stamp_identity`: drop the identity columns from every table of ``results``,
+    every other value staying as it is. For a frozen checkout of a study older than those
+    columns, which counts a stamped table as not evaluated: seeding its results folder from
+    main's copy of the study's runs (then this) lets its sweep go on where the study stands
+    instead of evaluating the finished runs again. Returns the files it changed."""
+    from paper_repro.evaluate import IDENTITY_COLUMNS
+
+    changed = []
+    for table in _tables_of(Path(results)):
+        df = read_table(table)
+        if set(IDENTITY_COLUMNS) <= set(df.columns):
+            write_table_atomic(table, df.drop(columns=list(IDENTITY_COLUMNS)))
+            changed.append(table)
+    return changed
+
+
+# What a study's run folder holds that is not copied out of the checkout that made it: the
+# resume state (gitignored, megabytes per run), caches, locks and half-written files.
+NOT_COPIED = ("checkpoint*.safetensors", "cache", ".*.lock", ".*.tmp", "sweep-log.jsonl")
+
+
+def copy_study_runs(src: str | Path, dst: str | Path) -> list[str]:
+    """Bring a study's finished runs from the results folder of the (frozen) checkout that
+    trained them, ``src``, into ``dst`` (main's ``results/<profile>``).
+
+    Copies every run folder that is trained and evaluated in ``src`` and absent from ``dst``
+    (without :data:`NOT_COPIED`), then ``src``'s merged tables (``eval/``, ``risk.csv``) and
+    manifest, then makes ``dst`` portable and stamps its tables (:func:`make_portable`,
+    :func:`stamp_identity`). Runs already in ``dst`` are not touched. Returns the copied runs'
+    folders relative to ``dst``."""
+    import shutil
+
+    src, dst = Path(src), Path(dst)
+    if not (src / runfolder.MANIFEST).is_file():
+        raise FileNotFoundError(f"{src}: no {runfolder.MANIFEST}, so not a swept results folder")
+    copied = []
+    for done in sorted(src.glob(f"runs/*/*/seed*/eval/{runfolder.DONE}")):
+        run = done.parent.parent
+        rel = portable_path(run, src)
+        if (dst / rel).exists() or not (run / runfolder.DONE).is_file():
+            continue
+        shutil.copytree(run, dst / rel, ignore=shutil.ignore_patterns(*NOT_COPIED))
+        copied.append(rel)
+    for table in [*sorted(src.glob("eval/*.csv")), src / "risk.csv", src / runfolder.MANIFEST]:
+        if table.is_file():
+            (dst / portable_path(table, src)).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(table, dst / portable_path(table, src))
+    make_portable(dst)
+    stamp_identity(dst)
+    return copied
 
 
 def sweep_plan(

@@ -258,3 +258,25 @@ def test_runs_of_two_cpu_kinds_are_not_compared():
     check_one_trainer(runs.assign(cpu=[here, UNKNOWN_CPU, here]))  # unknown: not counted
     with pytest.raises(ValueError, match="2 kinds of CPU"):
         check_one_trainer(runs.assign(cpu=[here, xeon, here]))
+
+
+def test_cpu_kinds_shown_to_give_the_same_numbers_count_as_one_on_their_tasks_only():
+    import pandas as pd
+
+    from paper_repro.analysis.results import SAME_NUMBERS, check_one_trainer, numeric_kind
+
+    xeon = "Intel Xeon (avx2 avx512f fma)"
+    for entry in SAME_NUMBERS:
+        a, b = entry["kinds"][:2]
+        env = entry["envs"][0]
+        assert numeric_kind(a, env) == numeric_kind(b, env)
+        assert numeric_kind(b, "NoSuchTask-v0") == b  # shown on its tasks, not on others
+        runs = pd.DataFrame(
+            {"algo": ["ppo", "ppo"], "trainer": ["reference"] * 2, "cpu": [a, b], "env_id": env}
+        )
+        check_one_trainer(runs)
+        with pytest.raises(ValueError, match="2 kinds of CPU.*SAME_NUMBERS"):
+            check_one_trainer(runs.assign(env_id="NoSuchTask-v0"))
+        with pytest.raises(ValueError, match="2 kinds of CPU"):
+            check_one_trainer(runs.assign(cpu=[a, xeon]))
+        assert entry["shown"]  # every entry says how it was shown

@@ -153,3 +153,46 @@ def test_atomic_write_leaves_an_unchanged_file_untouched(tmp_path):
     atomic_write(path, lambda p: p.write_text("other\n"))
     assert path.read_text() == "other\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.csv"]  # no temporary files left
+
+
+def test_a_study_moves_between_a_frozen_checkout_and_main_without_changing_a_byte(
+    two_places, tmp_path
+):
+    """strip_identity gives a frozen checkout (older than the identity columns) main's copy of
+    a study; copy_study_runs brings its newly finished runs back: every file as the sweep made
+    it, without resume state or locks, and runs already in main untouched."""
+    from paper_repro.evaluate import IDENTITY_COLUMNS
+    from paper_repro.sweep import copy_study_runs, strip_identity
+
+    first, _ = two_places
+    made = tmp_path / "made" / "results"  # the study so far: the tiny sweep's run, and another
+    shutil.copytree(first / "results", made)
+    (only,) = made.glob("runs/*/*/seed*/")
+    shutil.copytree(only, only.parent / "seed7")
+    make_portable(made)
+    expected = contents(snapshot(made))
+    frozen = tmp_path / "frozen" / "results"
+    shutil.copytree(made, frozen)
+    stripped = strip_identity(frozen)
+    assert stripped and all(
+        not set(IDENTITY_COLUMNS) & set(read_table(t).columns) for t in stripped
+    )
+    assert strip_identity(frozen) == []
+    runs = sorted(
+        portable_path(p.parent, frozen) for p in frozen.glob("runs/*/*/seed*/config.json")
+    )
+    older, newest = runs
+    (frozen / newest / "checkpoint.safetensors").write_bytes(b"resume state")
+    (frozen / newest / ".train.lock").write_text("")
+    main = tmp_path / "main" / "results"
+    shutil.copytree(made, main)
+    shutil.rmtree(main / newest)
+    before = {k: v for k, v in snapshot(main).items() if k.startswith(older + "/")}
+    assert copy_study_runs(frozen, main) == [newest]
+    assert contents(snapshot(main)) == expected
+    assert not (main / newest / "checkpoint.safetensors").exists()
+    assert not (main / newest / ".train.lock").exists()
+    assert {k: v for k, v in snapshot(main).items() if k.startswith(older + "/")} == before
+    assert copy_study_runs(frozen, main) == []
+    with pytest.raises(FileNotFoundError, match="not a swept results folder"):
+        copy_study_runs(tmp_path / "nowhere", main)

@@ -38,6 +38,7 @@ from paper_repro.analysis.claims import (
 )
 from paper_repro.analysis.dose import dose_activity, dose_activity_table
 from paper_repro.analysis.results import (
+    SAME_NUMBERS,
     available_disturbances,
     check_one_trainer,
     compute_table,
@@ -107,6 +108,7 @@ __all__ = [
     "VERDICT_SYMBOL",
     "available_disturbances",
     "check_one_trainer",
+    "SAME_NUMBERS",
     "best_in_column",
     "best_return_table",
     "caption",

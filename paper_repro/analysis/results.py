@@ -199,6 +199,32 @@ def cpu_of(meta: Mapping[str, Any]) -> str:
     return f"{cpu['model']} ({' '.join(flags) or 'no listed flags'})"
 
 
+# CPU kinds (:func:`cpu_of`) shown to train and evaluate the same numbers bit for bit, on the
+# tasks named (another task takes other code paths in MuJoCo, so it needs its own showing):
+# check_one_trainer counts the kinds of one entry as one. How each was shown is in ``shown``
+# and in docs/performance.md ("Reproducing across machines").
+SAME_NUMBERS: tuple[dict[str, Any], ...] = (
+    {
+        "kinds": ("AMD EPYC (avx2 fma)", "AMD EPYC (avx2 avx512f fma)"),
+        "envs": ("Hopper-v5",),
+        "shown": "2026-12-24 on the AVX-512 kind, with the code of ac2a647 (the dose-hopper "
+        "study's): benchmarks/same_trainer.py gives identical progress.csv rows for 3 epochs of "
+        "cppo-code seed 3, ppo-gamma0.999 seed 3 and cppo-code-dose30 seed 0, and for all 750 "
+        "epochs of cppo-code-dose30 seed 0; benchmarks/same_evaluator.py gives identical rows "
+        "for 2 levels of every disturbance of cppo-code-dose30 seed 2 and ppo-gamma0.999 seed 5",
+    },
+)
+
+
+def numeric_kind(cpu: str, env_id: str) -> str:
+    """The CPU kind that stands for ``cpu`` on ``env_id``: the first kind of the
+    :data:`SAME_NUMBERS` entry that holds both, else ``cpu`` itself."""
+    for entry in SAME_NUMBERS:
+        if cpu in entry["kinds"] and env_id in entry["envs"]:
+            return entry["kinds"][0]
+    return cpu
+
+
 def _cells_by(runs: pd.DataFrame, column: str) -> str:
     """``"<value>: <cells>; ..."``: the cells (algo labels) of each value of ``column``."""
     by = runs.groupby(column)["algo"].unique().to_dict()
@@ -208,18 +234,25 @@ def _cells_by(runs: pd.DataFrame, column: str) -> str:
 def check_one_trainer(runs: pd.DataFrame) -> None:
     """Raise ValueError if ``runs`` (:func:`list_runs`) mixes trainers, or runs trained on two
     kinds of CPU (which train other numbers from the first epoch, docs/performance.md): their
-    runs may not be compared in one claim until shown equivalent. Runs without a CPU record
+    runs may not be compared in one claim until shown equivalent. Kinds shown to give the same
+    numbers on a task (:data:`SAME_NUMBERS`) count as one there. Runs without a CPU record
     (older than it) are not counted against the others."""
     if runs.empty or "trainer" not in runs:
         return
     if "cpu" in runs:
-        cpus = sorted(set(runs["cpu"]) - {UNKNOWN_CPU})
+        if "env_id" in runs:  # kinds shown to give the same numbers on a task count as one
+            cpus = {numeric_kind(c, e) for c, e in zip(runs["cpu"], runs["env_id"], strict=True)}
+        else:
+            cpus = set(runs["cpu"])
+        cpus -= {UNKNOWN_CPU}
         if len(cpus) > 1:
             raise ValueError(
                 f"these results mix runs trained on {len(cpus)} kinds of CPU ("
                 + _cells_by(runs, "cpu")
                 + "); one CPU kind trains other numbers than another from the first epoch, so "
-                "retrain the runs of one kind on the other (benchmarks/same_trainer.py tells)"
+                "retrain the runs of one kind on the other, or show that the two give the same "
+                "numbers on these tasks (benchmarks/same_trainer.py, same_evaluator.py) and "
+                "record it in paper_repro.analysis.results.SAME_NUMBERS"
             )
     kinds = sorted(set(runs["trainer"]))
     if len(kinds) > 1:
