@@ -236,6 +236,8 @@ def test_trend_and_spearman_rows_decide_by_p_and_the_claimed_sign():
     )
     assert pos["verdict"] == "holds" and neg["verdict"] == "does not hold" and pos["rho"] > 0.9
     assert math.isfinite(pos["p_value"]) and pos["p_value"] < 1e-3
+    # A run measure's rows are the plan's own, not Sec. 5.2's return claim.
+    assert {(r["claim"], r["section"]) for r in (trend, pos, neg)} == {("norm_drop", "plan")}
 
 
 def test_the_dose_study_trains_the_pilots_picks_and_its_plan_orders_them_by_dose():

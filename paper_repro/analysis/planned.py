@@ -42,7 +42,14 @@ from paper_repro.analysis.claims import (
 from paper_repro.analysis.results import env_family
 from paper_repro.analysis.stats import MIN_SEEDS, N_BOOT, verdict_text
 from paper_repro.disturbances import UNDISTURBED
-from paper_repro.plan import PRIMARY, ROBUSTNESS_MEASURES, TRAINING_MEASURES, Plan, PlannedRow
+from paper_repro.plan import (
+    PRIMARY,
+    ROBUSTNESS_MEASURES,
+    RUN_MEASURES,
+    TRAINING_MEASURES,
+    Plan,
+    PlannedRow,
+)
 
 PLANNED_COLUMNS = [*CLAIM_COLUMNS, "family", "kind", "cells", "x", "rho"]
 TREND_PERMUTATIONS = 100_000
@@ -170,9 +177,13 @@ def planned_claims(
             stats = _spearman_stats(r, frames)
             if not stats["n_target"]:
                 continue
+        # A row of a run measure (the normalised drop, a VFR, -CVaR) is the plan's own, not
+        # the paper's return claim of Sec. 5.2, though it is read off the undisturbed policy.
         claim = (
             "paper_number"
             if r.kind == "paper"
+            else r.metric
+            if r.metric in RUN_MEASURES
             else "return"
             if r.disturbance == UNDISTURBED
             else CLAIM_OF_DISTURBANCE.get(r.disturbance, r.disturbance)
