@@ -311,6 +311,12 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
     assert claims.loc[claims["family"] == "S5", "verdict"].item() == "holds"  # more dose, less drop
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"dose_hopper.{ext}").stat().st_size > 0
+    # The share over training: every penalised level, at the share its runs logged.
+    phases = pd.read_csv(figures / "dose_by_phase.csv").set_index("algo")
+    assert sorted(phases.index) == sorted(DOSE_LEVELS[1:])
+    for label in DOSE_LEVELS[1:]:
+        np.testing.assert_allclose(phases.loc[label, "part 3/3"], 0.05 * DOSE_LEVELS.index(label))
+    assert (figures / "dose_over_training.png").stat().st_size > 0
 
 
 def test_the_activity_table_gives_each_cells_range_over_its_runs():
@@ -328,3 +334,29 @@ def test_the_activity_table_gives_each_cells_range_over_its_runs():
     assert table.loc["a", "at the cap"] == "75%"
     assert table.loc["a", "penalty / advantage std"] == "0.04-0.09"  # penalised runs only
     assert table.loc["b", "steps penalised"] == "10.00%-10.00% (median 10.00%)"
+
+
+def test_the_penalised_share_over_training_by_hand():
+    from paper_repro.analysis.dose import dose_by_phase, dose_over_training
+
+    frac = {"a": [0.0, 0.0, 0.3, 0.3, 0.6, 0.6], "b": [0.6, 0.6, 0.3, 0.3, 0.0, 0.0]}
+    rows = [
+        {"algo": "cppo-code", "env_id": "Hopper-v5", "run_dir": run, "total_steps": 100 * (i + 1),
+         "penalised_frac": f}
+        for run, fs in frac.items()
+        for i, f in enumerate(fs)
+    ]  # fmt: skip
+    ppo = {"algo": "ppo", "env_id": "Hopper-v5", "run_dir": "p", "total_steps": 100}
+    progress = pd.DataFrame([*rows, ppo])  # PPO logs no share: left out
+    curve = dose_over_training(progress, window=2)
+    assert set(curve["algo"]) == {"cppo-code"} and (curve["n"] == 2).all()
+    # Trailing means over 2 epochs: a 0, 0, .15, .3, .45, .6; b .6, .6, .45, .3, .15, 0.
+    np.testing.assert_allclose(curve["median"], [0.3, 0.3, 0.3, 0.3, 0.3, 0.3])
+    np.testing.assert_allclose(curve["lo"], [0.0, 0.0, 0.15, 0.3, 0.15, 0.0])
+    np.testing.assert_allclose(curve["hi"], [0.6, 0.6, 0.45, 0.3, 0.45, 0.6])
+    phases = dose_by_phase(progress, phases=3)
+    assert phases["runs"].tolist() == [2]
+    np.testing.assert_allclose(phases[["part 1/3", "part 2/3", "part 3/3"]].iloc[0], [0.3] * 3)
+    one = dose_by_phase(progress[progress["run_dir"] == "a"], phases=3)
+    np.testing.assert_allclose(one[["part 1/3", "part 2/3", "part 3/3"]].iloc[0], [0, 0.3, 0.6])
+    assert dose_over_training(progress.drop(columns="penalised_frac")).empty

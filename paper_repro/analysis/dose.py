@@ -402,3 +402,49 @@ def level_summary(
              "iqm": iv.point, "iqm_lo": iv.lo, "iqm_hi": iv.hi}
         )  # fmt: skip
     return pd.DataFrame(rows, columns=["level", "algo", "runs", "dose", "iqm", "iqm_lo", "iqm_hi"])
+
+
+DOSE_CURVE_COLUMNS = ["algo", "env_id", "total_steps", "median", "lo", "hi", "n"]
+
+
+def dose_over_training(progress: pd.DataFrame, window: int = 25) -> pd.DataFrame:
+    """The penalised share over training, per cell: each run's trailing mean of
+    ``penalised_frac`` over ``window`` epochs (share of an epoch's steps, 0-1), then per
+    (algo, env_id, total_steps) the median, min (``lo``) and max (``hi``) over runs and their
+    count ``n``. ``progress``: :func:`paper_repro.analysis.results.load_progress`'s stacked
+    frame; runs without the column (algorithms without the penalty) are left out."""
+    if "penalised_frac" not in progress or progress.empty:
+        return pd.DataFrame(columns=DOSE_CURVE_COLUMNS)
+    df = progress.dropna(subset=["penalised_frac"]).sort_values(["run_dir", "total_steps"])
+    df = df.assign(
+        share=df.groupby("run_dir")["penalised_frac"].transform(
+            lambda s: s.rolling(window, min_periods=1).mean()
+        )
+    )
+    g = df.groupby(["algo", "env_id", "total_steps"], sort=False)["share"]
+    out = pd.DataFrame(
+        {"median": g.median(), "lo": g.min(), "hi": g.max(), "n": g.count().astype(int)}
+    ).reset_index()
+    return out[DOSE_CURVE_COLUMNS]
+
+
+def dose_by_phase(progress: pd.DataFrame, phases: int = 3) -> pd.DataFrame:
+    """The penalised share in each of ``phases`` equal parts of training, per cell: each run's
+    mean ``penalised_frac`` over the epochs of a part, then the median over runs (columns
+    ``algo, env_id, runs`` and one per part, ``part 1/3`` ...). Runs without the column are left
+    out."""
+    cols = [f"part {k + 1}/{phases}" for k in range(phases)]
+    if "penalised_frac" not in progress or progress.empty:
+        return pd.DataFrame(columns=["algo", "env_id", "runs", *cols])
+    rows = []
+    df = progress.dropna(subset=["penalised_frac"])
+    for (algo, env), cell in df.groupby(["algo", "env_id"], sort=False):
+        per_run = []
+        for _, run in cell.sort_values("total_steps").groupby("run_dir"):
+            parts = np.array_split(run["penalised_frac"].to_numpy(float), phases)
+            per_run.append([float(p.mean()) for p in parts])
+        med = np.median(np.asarray(per_run), axis=0)
+        rows.append(
+            {"algo": algo, "env_id": env, "runs": len(per_run), **dict(zip(cols, med, strict=True))}
+        )
+    return pd.DataFrame(rows, columns=["algo", "env_id", "runs", *cols])
