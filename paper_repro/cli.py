@@ -295,14 +295,17 @@ def _evaluate(args: argparse.Namespace) -> int:
         out=args.out,
         progress=not args.no_progress,
     )
-    from paper_repro.perturb import format_level
+    from paper_repro.disturbances import levels_text
 
     shown = sorted(set(df["level"])) if len(df) else []
-    span = (
-        f"; levels {format_level(shown[0])} to {format_level(shown[-1])} ({len(shown)})"
-        if len(shown) > 1
-        else (f"; level {format_level(shown[0])}" if shown else "")
-    )
+    envs = set(df["env_id"]) if len(df) else set()
+    env = next(iter(envs)) if len(envs) == 1 else None  # one env: its units; else k as it is
+    span = ""
+    if shown:
+        ends = [shown[0], shown[-1]] if len(shown) > 1 else shown
+        span = f"; {len(shown)} level{'s' if len(shown) > 1 else ''}: " + levels_text(
+            args.disturbance, env, ends
+        ).replace(", ", " to ")
     print(f"{args.out}: {len(df)} rows ({args.disturbance}{span})")
     return 0
 
@@ -343,8 +346,8 @@ def _dose(args: argparse.Namespace) -> int:
 def _play(args: argparse.Namespace) -> int:
     import torch
 
-    from paper_repro.disturbances import UNDISTURBED
-    from paper_repro.perturb import format_level
+    from paper_repro.disturbances import UNDISTURBED, levels_text
+    from paper_repro.io import read_json
     from paper_repro.play import play
 
     torch.set_num_threads(1)
@@ -360,9 +363,12 @@ def _play(args: argparse.Namespace) -> int:
         size=args.size,
         video_seconds=args.video_seconds,
     )
+    env_id = read_json(f"{args.run_dir}/config.json").get("env_id")
     for level, g in df.groupby("level", sort=False):
         where = (
-            "" if args.disturbance == UNDISTURBED else f"{args.disturbance} {format_level(level)}: "
+            ""
+            if args.disturbance == UNDISTURBED
+            else f"{args.disturbance} {levels_text(args.disturbance, env_id, level)}: "
         )
         rets = ", ".join(f"{r:.1f}" for r in g["return"])
         print(

@@ -55,7 +55,7 @@ import torch
 from paper_repro import runfolder
 from paper_repro.algos import PENALTY_ALGOS
 from paper_repro.algos.configs import BaseConfig
-from paper_repro.disturbances import check_levels, default_levels
+from paper_repro.disturbances import check_levels, default_levels, levels_text
 from paper_repro.disturbances import get as get_disturbance
 from paper_repro.envs import make_env
 from paper_repro.io import (
@@ -68,7 +68,6 @@ from paper_repro.io import (
 )
 from paper_repro.nets import Critic, GaussianActor
 from paper_repro.perturb import (
-    format_level,
     mujoco_parts,
     original_torso_mass,
     scale_body_mass,
@@ -638,7 +637,10 @@ def _evaluate_locked(
                         _write(out_path, all_rows, COLUMNS)
                     if bar is not None:
                         bar.update(1)
-                        bar.set_postfix(level=format_level(level), ret=f"{row['ret_mean']:.1f}")
+                        bar.set_postfix(
+                            level=levels_text(disturbance, cfg.env_id, level),
+                            ret=f"{row['ret_mean']:.1f}",
+                        )
             finally:
                 for env in envs or []:
                     env.close()

@@ -141,3 +141,18 @@ def test_no_module_dispatches_on_a_disturbance_name_outside_the_registry():
                 if names - _AMBIGUOUS or "dist" in left:
                     offenders.append(f"{rel}:{node.lineno}: {ast.unparse(node)}")
     assert not offenders, "\n".join(offenders)
+
+
+def test_mass_levels_read_as_torso_masses_in_the_papers_units_where_the_grid_is_round():
+    from paper_repro.disturbances import default_levels, levels_text
+    from paper_repro.perturb import TORSO_MASS_PAPER
+
+    ks = default_levels("mass", "Hopper-v5")
+    text = levels_text("mass", "Hopper-v5", ks)
+    masses = text.removeprefix("torso ").split(" (k ")[0].split(", ")
+    assert [float(m) for m in masses] == [1.0 + 0.5 * i for i in range(13)]  # round there
+    assert text.endswith("(k " + ", ".join(f"{k:.3g}" for k in ks) + ")")
+    assert float(masses[0]) == pytest.approx(ks[0] * TORSO_MASS_PAPER["Hopper"])
+    assert levels_text("mass-authors", "Walker2d-v5", [1.0]).startswith("torso 3.53 (k 1)")
+    assert levels_text("noise", "Hopper-v5", [0.05, 0.1]) == "0.05, 0.1"  # eps as they are
+    assert levels_text("mass", None, [0.5]) == "0.5"  # runs of several envs: k as it is
