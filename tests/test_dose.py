@@ -101,6 +101,47 @@ def test_normalised_drop_averages_the_four_grids_and_skips_incomplete_runs():
     assert out["run_dir"].tolist() == ["a"] and out["norm_drop"].item() == pytest.approx(0.25)
 
 
+def test_the_normalised_drop_is_one_minus_the_disturbed_over_the_undisturbed_return():
+    rows = []
+    for run, disturbed in (("a", [900.0, 800.0, 700.0, 600.0]), ("b", [500.0, 500.0, 500.0])):
+        for d, ret in zip(D.PRIMARY_DISTURBANCES, disturbed, strict=False):
+            rows.append(
+                {"algo": "x", "env_id": "Hopper-v5", "seed": 0, "run_dir": run, "disturbance": d,
+                 "ret_undisturbed": 1000.0, "ret_disturbed": ret, "rel_drop": 1 - ret / 1000.0}
+            )  # fmt: skip
+    robust = pd.DataFrame(rows)
+    out = D.run_returns(robust)
+    assert out["run_dir"].tolist() == ["a"]  # b lacks a grid
+    assert out[["ret_undisturbed", "ret_disturbed"]].iloc[0].tolist() == [1000.0, 750.0]
+    drop = D.normalised_drop(robust)["norm_drop"].item()
+    assert drop == pytest.approx(1 - 750.0 / 1000.0)
+
+
+def test_the_drop_decomposition_finds_the_return_that_moves():
+    """The disturbed return falls with the level and the undisturbed one does not: only the
+    disturbed return's trend is found; the drop does not follow the undisturbed return."""
+    rng = np.random.default_rng(1)
+    cells = ["zero", "mid", "high"]
+    rows = []
+    for level, cell in enumerate(cells):
+        for seed in range(8):
+            undisturbed = 1000.0 + rng.normal(0, 20)
+            for d in D.PRIMARY_DISTURBANCES:
+                ret = undisturbed * (0.8 - 0.1 * level) + rng.normal(0, 5)
+                rows.append(
+                    {"algo": cell, "env_id": "Hopper-v5", "seed": seed,
+                     "run_dir": f"{cell}{seed}", "disturbance": d,
+                     "ret_undisturbed": undisturbed, "ret_disturbed": ret,
+                     "rel_drop": 1 - ret / undisturbed}
+                )  # fmt: skip
+    out = D.drop_decomposition(pd.DataFrame(rows), cells, n_perm=2000).set_index("measure")
+    assert out["runs"].tolist() == [24, 24, 24]
+    disturbed, undisturbed = out.loc["trend of ret_disturbed"], out.loc["trend of ret_undisturbed"]
+    assert disturbed["p"] < 0.01 and disturbed["rho"] < -0.8
+    assert undisturbed["p"] > 0.05
+    assert out.iloc[2]["p"] > 0.05  # the drop is the level's, not the undisturbed return's
+
+
 def test_pick_doses_takes_rising_settings_nearest_the_targets_on_a_log_scale():
     summary = pd.DataFrame(
         {
@@ -317,6 +358,10 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
     for label in DOSE_LEVELS[1:]:
         np.testing.assert_allclose(phases.loc[label, "part 3/3"], 0.05 * DOSE_LEVELS.index(label))
     assert (figures / "dose_over_training.png").stat().st_size > 0
+    # Exploratory: the synthetic drop falls with the level at a flat undisturbed return.
+    parts = pd.read_csv(figures / "dose_hopper_exploratory.csv").set_index("measure")
+    assert parts.loc["trend of ret_disturbed", "rho"] > 0  # less lost, more kept
+    assert parts.loc["trend of ret_undisturbed", "p"] > 0.05
 
 
 def test_the_activity_table_gives_each_cells_range_over_its_runs():

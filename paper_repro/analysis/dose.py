@@ -330,6 +330,26 @@ def normalised_drop(
     return out[out["n"] == len(disturbances)][cols].reset_index(drop=True)
 
 
+def run_returns(
+    robust: pd.DataFrame, disturbances: Sequence[str] = PRIMARY_DISTURBANCES
+) -> pd.DataFrame:
+    """Per run, the two returns the normalised drop is made of: ``ret_undisturbed`` (the
+    undisturbed return the drops are taken from) and ``ret_disturbed`` (the mean over
+    ``disturbances`` of the mean return over a grid's disturbed levels). Runs missing one of
+    them are left out. Columns ``algo, env_id, seed, run_dir, ret_undisturbed, ret_disturbed``."""
+    cols = ["algo", "env_id", "seed", "run_dir", "ret_undisturbed", "ret_disturbed"]
+    sub = robust[robust["disturbance"].isin(disturbances)] if not robust.empty else robust
+    if sub.empty:
+        return pd.DataFrame(columns=cols)
+    g = sub.groupby(["algo", "env_id", "seed", "run_dir"], sort=False)
+    out = g.agg(
+        ret_undisturbed=("ret_undisturbed", "mean"),
+        ret_disturbed=("ret_disturbed", "mean"),
+        n=("disturbance", "nunique"),
+    ).reset_index()
+    return out[out["n"] == len(disturbances)][cols].reset_index(drop=True)
+
+
 def dose_response(
     values: pd.DataFrame, levels: Mapping[str, int], value: str, n_perm: int = 100_000
 ) -> dict[str, Any]:
@@ -357,6 +377,41 @@ def dose_response(
         "p": jonckheere_terpstra_p([g for _, g in kept], n_perm=n_perm),
         "rho": float(st.spearmanr(x, y).statistic),
     }
+
+
+DECOMPOSITION_COLUMNS = ["measure", "runs", "iqm_by_level", "p", "rho"]
+
+
+def drop_decomposition(
+    robust: pd.DataFrame, cells: Sequence[str], n_perm: int = 100_000
+) -> pd.DataFrame:
+    """Which of its two returns a trend of the normalised drop comes from (exploratory): the
+    trend over the ordered ``cells`` (:func:`dose_response`) of the undisturbed return and of
+    the disturbed one (:func:`run_returns`), and Spearman's rho across runs of the normalised
+    drop against the undisturbed return, with its permutation p
+    (:func:`paper_repro.analysis.stats.spearman_permutation_p`). Rows
+    :data:`DECOMPOSITION_COLUMNS`; ``iqm_by_level`` lists the IQMs in level order."""
+    from paper_repro.analysis.stats import spearman_permutation_p
+
+    ranks = {c: i for i, c in enumerate(cells)}
+    returns = run_returns(robust)
+    returns = returns[returns["algo"].isin(cells)]
+    rows = []
+    for col in ("ret_undisturbed", "ret_disturbed"):
+        t = dose_response(returns, ranks, col, n_perm=n_perm)
+        rows.append(
+            {"measure": f"trend of {col}", "runs": int(sum(t["n"])),
+             "iqm_by_level": ", ".join(f"{v:.4g}" for v in t.get("iqm", [])),
+             "p": t["p"], "rho": t["rho"]}
+        )  # fmt: skip
+    both = returns.merge(normalised_drop(robust)[["run_dir", "norm_drop"]], on="run_dir")
+    x, y = both["ret_undisturbed"].to_numpy(float), both["norm_drop"].to_numpy(float)
+    rho = float(pd.Series(x).rank().corr(pd.Series(y).rank())) if len(both) > 2 else math.nan
+    rows.append(
+        {"measure": "rho of norm_drop against ret_undisturbed, across runs", "runs": len(both),
+         "iqm_by_level": "", "p": spearman_permutation_p(x, y, n_perm=n_perm), "rho": rho}
+    )  # fmt: skip
+    return pd.DataFrame(rows, columns=DECOMPOSITION_COLUMNS)
 
 
 def per_run_table(
