@@ -455,8 +455,10 @@ def _other_study_lines(figures: Path) -> list[str]:
         if finished < total or not summary.get("primary_sentence"):
             running.append(f"{link}: {s.question} {finished} of {total} runs")
         else:
-            done.append(f"- {link} ({total} runs, pre-registered): {s.question} "
-                        + summary["primary_sentence"])  # fmt: skip
+            # The answer in plain words where the study's notebook gives one, then its evidence.
+            words = summary.get("answer") or summary["primary_sentence"]
+            evidence = f" ([evidence]({s.evidence}))" if s.evidence else ""
+            done.append(f"- {link} ({total} runs, pre-registered): {s.question} {words}{evidence}")
     if running:
         done.append(
             "- **Pre-registered and running** (no verdict before every run is in): "

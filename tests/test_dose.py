@@ -350,6 +350,7 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
     claims = pd.read_csv(figures / "dose_hopper_claims.csv")
     assert set(claims["family"]) == {"primary", "S1", "S5"}
     assert claims.loc[claims["family"] == "S5", "verdict"].item() == "holds"  # more dose, less drop
+    assert summary["answer"].startswith("Yes: more CVaR constraint bought more robustness")
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"dose_hopper.{ext}").stat().st_size > 0
     # The share over training: every penalised level, at the share its runs logged.
@@ -405,3 +406,21 @@ def test_the_penalised_share_over_training_by_hand():
     one = dose_by_phase(progress[progress["run_dir"] == "a"], phases=3)
     np.testing.assert_allclose(one[["part 1/3", "part 2/3", "part 3/3"]].iloc[0], [0, 0.3, 0.6])
     assert dose_over_training(progress.drop(columns="penalised_frac")).empty
+
+
+def test_the_primary_in_plain_words_follows_its_verdict_and_intervals():
+    row = {"verdict": "does not hold", "iqm_target": 0.5, "iqm_baseline": 0.4, "effect": 0.1,
+           "effect_lo": 0.02, "effect_hi": 0.2, "effect_lo90": 0.03, "effect_hi90": 0.18,
+           "margin": 0.1}  # fmt: skip
+    text = D.trend_in_words(row)
+    assert text.startswith("No: more CVaR constraint bought less robustness")
+    assert "lost 50% of its return" in text and "CVaR term 40%" in text
+    assert "+10 points, 95% interval +2 to +20" in text and "rule out a smaller drop" in text
+    held = D.trend_in_words({**row, "verdict": "holds", "effect": -0.1, "effect_lo": -0.2,
+                             "effect_hi": -0.02, "effect_lo90": -0.18, "effect_hi90": -0.03})  # fmt: skip
+    assert held.startswith("Yes:") and "rule out a larger drop" in held
+    flat = D.trend_in_words({**row, "verdict": "undecided", "effect": 0.0, "effect_lo": -0.08,
+                             "effect_hi": 0.08, "effect_lo90": -0.06, "effect_hi90": 0.07})  # fmt: skip
+    assert flat.startswith("Undecided:") and "rule out a difference beyond ±10 points" in flat
+    wide = D.trend_in_words({**row, "verdict": "undecided", "effect_lo90": -0.2})
+    assert "rule out neither sign" in wide
