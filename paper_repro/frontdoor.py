@@ -458,7 +458,8 @@ def _other_study_lines(figures: Path) -> list[str]:
             # The answer in plain words where the study's notebook gives one, then its evidence.
             words = summary.get("answer") or summary["primary_sentence"]
             evidence = f" ([evidence]({s.evidence}))" if s.evidence else ""
-            done.append(f"- {link} ({total} runs, pre-registered): {s.question} {words}{evidence}")
+            line = f"{s.question} {words.rstrip('.')}{evidence}."
+            done.append(f"- {link} ({total} runs, pre-registered): {line}")
     if running:
         done.append(
             "- **Pre-registered and running** (no verdict before every run is in): "

@@ -395,7 +395,7 @@ def test_the_findings_name_each_other_pre_registered_study_running_or_with_its_p
     evidence = f" ([evidence]({first.evidence}))" if first.evidence else ""
     assert (
         done
-        == f"- [`{first.profile}`](profiles/{first.profile}.toml) ({total} runs, pre-registered): {first.question} P.{evidence}"
+        == f"- [`{first.profile}`](profiles/{first.profile}.toml) ({total} runs, pre-registered): {first.question} P{evidence}."
     )
     assert first.profile not in running and other.profile in running
     # Where the notebook gives the answer in plain words, the line gives that instead.
@@ -403,4 +403,4 @@ def test_the_findings_name_each_other_pre_registered_study_running_or_with_its_p
         json.dumps({"finished_runs": {"a": total}, "primary_sentence": "P.", "answer": "Yes: A."})
     )
     done, _ = _other_study_lines(tmp_path)
-    assert done.endswith(f"{first.question} Yes: A.{evidence}") and "P." not in done
+    assert done.endswith(f"{first.question} Yes: A{evidence}.") and "P." not in done

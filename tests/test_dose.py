@@ -409,11 +409,11 @@ def test_the_penalised_share_over_training_by_hand():
 
 
 def test_the_primary_in_plain_words_follows_its_verdict_and_intervals():
-    row = {"verdict": "does not hold", "iqm_target": 0.5, "iqm_baseline": 0.4, "effect": 0.1,
+    row = {"verdict": "does not hold", "p_value": 0.012, "iqm_target": 0.5, "iqm_baseline": 0.4, "effect": 0.1,
            "effect_lo": 0.02, "effect_hi": 0.2, "effect_lo90": 0.03, "effect_hi90": 0.18,
            "margin": 0.1}  # fmt: skip
     text = D.trend_in_words(row)
-    assert text.startswith("No: more CVaR constraint bought less robustness")
+    assert text.startswith("No: more CVaR constraint bought less robustness, not more (p = 0.012)")
     assert "lost 50% of its return" in text and "CVaR term 40%" in text
     assert "+10 points, 95% interval +2 to +20" in text and "rule out a smaller drop" in text
     held = D.trend_in_words({**row, "verdict": "holds", "effect": -0.1, "effect_lo": -0.2,
@@ -422,5 +422,7 @@ def test_the_primary_in_plain_words_follows_its_verdict_and_intervals():
     flat = D.trend_in_words({**row, "verdict": "undecided", "effect": 0.0, "effect_lo": -0.08,
                              "effect_hi": 0.08, "effect_lo90": -0.06, "effect_hi90": 0.07})  # fmt: skip
     assert flat.startswith("Undecided:") and "rule out a difference beyond ±10 points" in flat
-    wide = D.trend_in_words({**row, "verdict": "undecided", "effect_lo90": -0.2})
-    assert "rule out neither sign" in wide
+    wide = D.trend_in_words({**row, "verdict": "undecided", "effect_lo90": -0.004})
+    assert wide.startswith("Undecided: no significant trend of the drop with the dose (p = 0.012)")
+    assert "a smaller drop there by more than 0.4 points and a larger one by more than 18.0" in wide
+    assert "90% interval -0.4 to +18 points" in wide

@@ -505,31 +505,40 @@ def dose_by_phase(progress: pd.DataFrame, phases: int = 3) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["algo", "env_id", "runs", *cols])
 
 
+def _points(x: float) -> str:
+    """A difference in points of the return, signed; one decimal below one point."""
+    return f"{x:+.1f}" if abs(x) < 1 else f"{x:+.0f}"
+
+
 def trend_in_words(primary: Mapping[str, Any]) -> str:
     """The dose study's primary (a planned ``trend`` row of the normalised drop, as
     :func:`paper_repro.analysis.planned.planned_claims` gives it) in plain words for a reader
-    new to the study: the answer; how much of its return a policy at the highest dose and one
-    without the CVaR term lost under disturbance (IQMs over runs), with the difference's 95 %
-    interval in points of the return; and what its 90 % interval rules out."""
+    new to the study: the answer with its p; how much of its return a policy at the highest
+    dose and one without the CVaR term lost under disturbance (IQMs over runs), with the
+    difference's 95 % interval in points of the return; and what its 90 % interval rules out."""
     pts = 100.0  # the drop is a share of the return: say it in points of the return
     effect, lo, hi = (pts * float(primary[k]) for k in ("effect", "effect_lo", "effect_hi"))
     lo90, hi90 = pts * float(primary["effect_lo90"]), pts * float(primary["effect_hi90"])
     margin = pts * float(primary["margin"])
+    p = f"p = {float(primary['p_value']):.2g}"
     answer = {
-        "holds": "Yes: more CVaR constraint bought more robustness",
-        "does not hold": "No: more CVaR constraint bought less robustness, not more",
-    }.get(primary["verdict"], "Undecided: the data show no trend of the drop with the dose")
+        "holds": f"Yes: more CVaR constraint bought more robustness ({p})",
+        "does not hold": f"No: more CVaR constraint bought less robustness, not more ({p})",
+    }.get(primary["verdict"], f"Undecided: no significant trend of the drop with the dose ({p})")
     size = (
         f"under disturbance, a policy at the highest dose lost "
         f"{pts * float(primary['iqm_target']):.0f}% of its return and one without the CVaR term "
         f"{pts * float(primary['iqm_baseline']):.0f}% (IQMs over runs; the difference "
-        f"{effect:+.0f} points, 95% interval {lo:+.0f} to {hi:+.0f})"
+        f"{_points(effect)} points, 95% interval {_points(lo)} to {_points(hi)})"
     )
-    span = f"90% interval {lo90:+.0f} to {hi90:+.0f} points"
+    span = f"90% interval {_points(lo90)} to {_points(hi90)} points"
     if -margin <= lo90 and hi90 <= margin:
         rules = f"the data rule out a difference beyond ±{margin:.0f} points ({span})"
     elif lo90 > 0 or hi90 < 0:
         rules = f"the data rule out a {'smaller' if lo90 > 0 else 'larger'} drop there ({span})"
     else:
-        rules = f"the data rule out neither sign ({span})"
+        rules = (
+            f"the data rule out a smaller drop there by more than {-lo90:.1f} points and a larger"
+            f" one by more than {hi90:.1f} ({span})"
+        )
     return f"{answer}: {size}; {rules}."
