@@ -24,20 +24,32 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
         monkeypatch.setitem(TA.BASE, algo, dict.fromkeys(ENVS, base))
         monkeypatch.setitem(TA.SENSITIVITY, algo, 0.2)
         monkeypatch.setitem(TA.EVAL_SECONDS, algo, 1.0)
+    monkeypatch.setitem(TA.GRIDS, "mass-authors", [0.5, 1.0, 2.0])
     results = TA.write_synthetic_results(
         tmp_path / "results" / "tiny-rest", algos=("ppo", "cppo-code"), envs=ENVS,
         seeds=tuple(range(6)), unfinished=("ppo", "Walker2d-v5", 6),
         config_of={"cppo-code": {"algo": "cppo-code"}},
     )  # fmt: skip
+    # S6's dose is read from training: each cppo-code run logs its penalised share.
+    for k, prog_path in enumerate(
+        sorted((results / "runs" / "cppo-code").glob("*/seed*/progress.csv"))
+    ):
+        prog = pd.read_csv(prog_path)
+        prog["penalised_frac"] = 0.01 * (k + 1)
+        prog.to_csv(prog_path, index=False)
     plan = {
         "name": "tiny-rest", "algos": ["ppo", "cppo-code"], "envs": list(ENVS),
         "seeds": list(range(7)), "total_steps": 1000, "overrides": {"steps_per_epoch": 100},
-        "evaluate": {"none": {}, "mass": {"levels": [0.5, 1.0, 2.0]}},
+        "evaluate": {"none": {}, "mass": {"levels": [0.5, 1.0, 2.0]},
+                     "mass-authors": {"levels": [0.5, 1.0, 2.0]}, "noise": {"levels": [0.1]},
+                     "fgsm": {"levels": [0.1]}},
         "analysis": {"rows": [
             {"family": "primary", "target": "cppo-code", "baseline": "ppo", "envs": list(ENVS),
              "pooled": True, "measures": ["final_ret"]},
             {"family": "S1", "target": "cppo-code", "baseline": "ppo", "envs": list(ENVS),
              "measures": ["final_ret", "best_ret_mean"]},
+            {"family": "S6 dose", "kind": "spearman", "cells": ["cppo-code"], "x": "dose",
+             "sign": "negative", "envs": list(ENVS), "pooled": True, "measures": ["norm_drop"]},
         ]},
     }  # fmt: skip
     profile = tmp_path / "tiny-rest.toml"
@@ -59,7 +71,9 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert summary["primary_sentence"].startswith("*Interim look at 6 of 10 seeds")
     assert "pooled over Ant, Walker2d; 6 runs against 6 per task" in summary["primary_sentence"]
     claims = pd.read_csv(figures / "paper_rest_claims.csv")
-    assert set(claims["family"]) == {"primary", "S1"}
+    assert set(claims["family"]) == {"primary", "S1", "S6 dose"}
+    (dose,) = claims[claims["family"] == "S6 dose"].to_dict("records")  # the dose table is read
+    assert dose["n_target"] == 12 and dose["x"] == "dose"
     assert (claims.loc[claims["family"] == "S1", "n_target"] == 6).all()
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"paper_rest.{ext}").stat().st_size > 0
