@@ -304,8 +304,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if shown:
         ends = [shown[0], shown[-1]] if len(shown) > 1 else shown
         span = f"; {len(shown)} level{'s' if len(shown) > 1 else ''}: " + levels_text(
-            args.disturbance, env, ends
-        ).replace(", ", " to ")
+            args.disturbance, env, ends, sep=" to "
+        )
     print(f"{args.out}: {len(df)} rows ({args.disturbance}{span})")
     return 0
 

@@ -193,20 +193,20 @@ def axis_of(name: str, env_id: str) -> tuple[str, str]:
     return "level", d.axis
 
 
-def levels_text(name: str, env_id: str | None, levels: Any) -> str:
-    """``levels`` as people read them: eps as they are; mass scales k on an env whose torso
-    mass the paper gives as torso masses in the paper's units, where the grids are round (the
-    default grid is torso 1.0, 1.5, ..., 7.0 there, as the paper's Fig. 2 axis, so k = 1, the
-    training mass, is not on it: that is the ``none`` table), with k beside:
+def levels_text(name: str, env_id: str | None, levels: Any, sep: str = ", ") -> str:
+    """``levels`` as people read them, joined by ``sep``: eps as they are; mass scales k on an
+    env whose torso mass the paper gives as torso masses in the paper's units, where the grids
+    are round (the default grid is torso 1.0, 1.5, ..., 7.0 there, as the paper's Fig. 2 axis,
+    so k = 1, the training mass, is not on it: that is the ``none`` table), with k beside:
     ``"torso 1, 1.5 (k 0.283, 0.425)"``."""
-    from paper_repro.perturb import TORSO_MASS_PAPER, format_levels
+    from paper_repro.perturb import TORSO_MASS_PAPER, format_level
 
     xs = [float(x) for x in np.atleast_1d(levels)]
     m = TORSO_MASS_PAPER.get(env_family(env_id)) if env_id and get(name).is_mass else None
     if m is None:
-        return format_levels(xs)
-    ks = ", ".join(f"{k:.3g}" for k in xs)
-    return f"torso {format_levels([round(k * m, 6) for k in xs])} (k {ks})"
+        return sep.join(format_level(x) for x in xs)
+    masses = sep.join(format_level(round(k * m, 6)) for k in xs)
+    return f"torso {masses} (k {sep.join(f'{k:.3g}' for k in xs)})"
 
 
 # -- the package's disturbances ----------------------------------------------------------------

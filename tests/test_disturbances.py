@@ -156,3 +156,5 @@ def test_mass_levels_read_as_torso_masses_in_the_papers_units_where_the_grid_is_
     assert levels_text("mass-authors", "Walker2d-v5", [1.0]).startswith("torso 3.53 (k 1)")
     assert levels_text("noise", "Hopper-v5", [0.05, 0.1]) == "0.05, 0.1"  # eps as they are
     assert levels_text("mass", None, [0.5]) == "0.5"  # runs of several envs: k as it is
+    ends = levels_text("mass", "Hopper-v5", [ks[0], ks[-1]], sep=" to ")  # a span, as the CLI says
+    assert ends == f"torso 1 to 7 (k {ks[0]:.3g} to {ks[-1]:.3g})"

@@ -315,19 +315,28 @@ def training_dose(results: str | os.PathLike, final_fraction: float = 0.1) -> pd
 PRIMARY_DISTURBANCES = ("mass", "mass-authors", "noise", "fgsm")
 
 
+def _over_grids(
+    robust: pd.DataFrame, disturbances: Sequence[str], **measures: tuple[str, str]
+) -> pd.DataFrame:
+    """Per run, each of ``measures`` (name -> (column, "mean")) aggregated over the rows of
+    ``disturbances``; runs missing one of them are left out. Columns ``algo, env_id, seed,
+    run_dir`` and the measures' names."""
+    cols = ["algo", "env_id", "seed", "run_dir", *measures]
+    sub = robust[robust["disturbance"].isin(disturbances)] if not robust.empty else robust
+    if sub.empty:
+        return pd.DataFrame(columns=cols)
+    g = sub.groupby(["algo", "env_id", "seed", "run_dir"], sort=False)
+    out = g.agg(**measures, n=("disturbance", "nunique")).reset_index()
+    return out[out["n"] == len(disturbances)][cols].reset_index(drop=True)
+
+
 def normalised_drop(
     robust: pd.DataFrame, disturbances: Sequence[str] = PRIMARY_DISTURBANCES
 ) -> pd.DataFrame:
     """Per run: the mean of ``rel_drop`` (drop over the undisturbed return) over
     ``disturbances`` (:func:`paper_repro.analysis.tables.robustness_table` rows). Runs missing
     one of them are left out. Columns ``algo, env_id, seed, run_dir, norm_drop``."""
-    cols = ["algo", "env_id", "seed", "run_dir", "norm_drop"]
-    sub = robust[robust["disturbance"].isin(disturbances)] if not robust.empty else robust
-    if sub.empty:
-        return pd.DataFrame(columns=cols)
-    g = sub.groupby(["algo", "env_id", "seed", "run_dir"], sort=False)
-    out = g.agg(norm_drop=("rel_drop", "mean"), n=("disturbance", "nunique")).reset_index()
-    return out[out["n"] == len(disturbances)][cols].reset_index(drop=True)
+    return _over_grids(robust, disturbances, norm_drop=("rel_drop", "mean"))
 
 
 def run_returns(
@@ -337,17 +346,12 @@ def run_returns(
     undisturbed return the drops are taken from) and ``ret_disturbed`` (the mean over
     ``disturbances`` of the mean return over a grid's disturbed levels). Runs missing one of
     them are left out. Columns ``algo, env_id, seed, run_dir, ret_undisturbed, ret_disturbed``."""
-    cols = ["algo", "env_id", "seed", "run_dir", "ret_undisturbed", "ret_disturbed"]
-    sub = robust[robust["disturbance"].isin(disturbances)] if not robust.empty else robust
-    if sub.empty:
-        return pd.DataFrame(columns=cols)
-    g = sub.groupby(["algo", "env_id", "seed", "run_dir"], sort=False)
-    out = g.agg(
+    return _over_grids(
+        robust,
+        disturbances,
         ret_undisturbed=("ret_undisturbed", "mean"),
         ret_disturbed=("ret_disturbed", "mean"),
-        n=("disturbance", "nunique"),
-    ).reset_index()
-    return out[out["n"] == len(disturbances)][cols].reset_index(drop=True)
+    )
 
 
 def dose_response(
@@ -391,6 +395,8 @@ def drop_decomposition(
     drop against the undisturbed return, with its permutation p
     (:func:`paper_repro.analysis.stats.spearman_permutation_p`). Rows
     :data:`DECOMPOSITION_COLUMNS`; ``iqm_by_level`` lists the IQMs in level order."""
+    from scipy import stats as st
+
     from paper_repro.analysis.stats import spearman_permutation_p
 
     ranks = {c: i for i, c in enumerate(cells)}
@@ -406,7 +412,7 @@ def drop_decomposition(
         )  # fmt: skip
     both = returns.merge(normalised_drop(robust)[["run_dir", "norm_drop"]], on="run_dir")
     x, y = both["ret_undisturbed"].to_numpy(float), both["norm_drop"].to_numpy(float)
-    rho = float(pd.Series(x).rank().corr(pd.Series(y).rank())) if len(both) > 2 else math.nan
+    rho = float(st.spearmanr(x, y).statistic) if len(both) > 2 else math.nan
     rows.append(
         {"measure": "rho of norm_drop against ret_undisturbed, across runs", "runs": len(both),
          "iqm_by_level": "", "p": spearman_permutation_p(x, y, n_perm=n_perm), "rho": rho}
