@@ -30,6 +30,7 @@ from typing import Any
 
 import pandas as pd
 
+from paper_repro.analysis.claims import comparison_in_words
 from paper_repro.io import read_table, write_text_atomic
 from paper_repro.studies import load_studies
 
@@ -421,19 +422,10 @@ def _study_lines(figures: Path) -> list[str]:
     primary = (summary.get("primary") or [{}])[0]
     effect = primary.get("effect")
     if primary and effect is not None and math.isfinite(effect):
-        verdict = primary.get("verdict_corrected") or primary.get("verdict")
-        equivalent = primary.get("equivalence") == "equivalent"
+        # paper-hopper's margin was set after its runs (the bounds issue): say so beside it.
         lines.append(
-            f"- The answer: **{verdict}** which side is better (P(better) = "
-            f"{primary['poi']:.2f}, p = {primary['p_value']:.2g}), but the effect is small: "
-            f"`cppo-code`'s final return is {effect:+.1%} of PPO's (90% interval "
-            f"{primary['effect_lo90']:+.1%} to {primary['effect_hi90']:+.1%}), "
-            + (
-                f"inside ±{primary['margin']:.0%}: **equivalent** (exploratory: the margin was "
-                "set after the study). The data rule out a gain or loss larger than that."
-                if equivalent
-                else f"not inside ±{primary['margin']:.0%}, so not shown equivalent either."
-            )
+            f"- The answer: {comparison_in_words(primary)} (The equivalence is exploratory: "
+            "the margin was set after the study.)"
         )
     else:
         lines.append(f"- {summary.get('primary_sentence', '')}")

@@ -265,3 +265,41 @@ def test_the_claims_table_and_the_study_reading_show_the_effect_and_its_equivale
     assert "a smaller drop under 0 of 6" in text
     assert "within -12% to +7% of the undisturbed return" in text and "none is shown" in text
     assert _study_reading({}) == []
+
+
+def test_a_comparison_in_words_says_what_its_interval_rules_out_on_each_side():
+    rng = np.random.default_rng(8)
+
+    def row(ratio: float, seeds: int, spread: float) -> dict:
+        df = pd.DataFrame(
+            [
+                {"algo": a, "env_id": "Ant-v5", "seed": s, "final_ret": v}
+                for a, r in (("cppo-code", ratio), ("ppo", 1.0))
+                for s, v in enumerate(rng.normal(2000 * r, spread, seeds))
+            ]
+        )
+        compared = C.compare(df, "final_ret", "cppo-code", "ppo", ["Ant-v5"], True, n_boot=500)
+        return {**compared, "target": "cppo-code", "baseline": "ppo"}
+
+    same = row(1.0, 40, 100.0)
+    words = C.comparison_in_words(same)
+    assert same["equivalence"] == "equivalent" and same["verdict"] == "undecided"
+    assert words.startswith("**Undecided** which of `cppo-code` and `ppo`")
+    assert "**equivalent**" in words and f"{same['effect']:+.1%}" in words
+    better = row(1.3, 10, 100.0)
+    words = C.comparison_in_words(better)
+    assert better["verdict"] == "holds" and better["effect_lo90"] > 0.1
+    assert words.startswith("**Yes**: `cppo-code` has the higher final return")
+    assert "rule out a loss" in words and "lies beyond the margin of ±10%" in words
+    assert "**equivalent**" not in words
+    worse = row(0.7, 10, 100.0)
+    words = C.comparison_in_words(worse, measure="disturbed return")
+    assert words.startswith("**No**: `cppo-code` has the lower disturbed return")
+    assert "rule out a gain, and a loss larger than" in words
+    noisy = row(1.0, 3, 800.0)  # 3 seeds with a 40 % spread: wide on both sides
+    words = C.comparison_in_words(noisy)
+    assert noisy["effect_lo90"] < -0.1 and noisy["effect_hi90"] > 0.1
+    assert "an effect of ±10% is not ruled out, so not shown equivalent" in words
+    assert f"loss larger than {-noisy['effect_lo90']:.1%}" in words
+    with pytest.raises(ValueError, match="no effect to put in words"):
+        C.comparison_in_words({**noisy, "effect": math.nan})

@@ -68,8 +68,9 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert primary["verdict"] == "holds" and primary["n_target"] == 6  # runs per task
     assert 0.15 < primary["effect"] < 0.25
     assert primary["equivalence_corrected"] != "equivalent"
-    assert summary["primary_sentence"].startswith("*Interim look at 6 of 10 seeds")
+    assert summary["primary_sentence"].startswith("*Interim look at 6 of 7 seeds")
     assert "pooled over Ant, Walker2d; 6 runs against 6 per task" in summary["primary_sentence"]
+    assert summary["answer"] is None  # no answer in words before every seed is in
     claims = pd.read_csv(figures / "paper_rest_claims.csv")
     assert set(claims["family"]) == {"primary", "S1", "S6 dose"}
     (dose,) = claims[claims["family"] == "S6 dose"].to_dict("records")  # the dose table is read
@@ -77,6 +78,19 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert (claims.loc[claims["family"] == "S1", "n_target"] == 6).all()
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"paper_rest.{ext}").stat().st_size > 0
+    # With the profile's every seed in (here: a profile of the six finished ones), the look is
+    # the study's result: no interim mark, and the answer in words for the README.
+    profile.write_text(toml_dumps({**plan, "seeds": list(range(6))}))
+    run_notebook(
+        NOTEBOOKS / "paper_rest.ipynb",
+        {"figures_dir": str(figures), "quick": True, "profile": str(profile),
+         "results_dir": str(results)},
+        out_dir=tmp_path / "build",
+    )  # fmt: skip
+    summary = json.loads((figures / "paper_rest_summary.json").read_text())
+    assert not summary["primary_sentence"].startswith("*Interim")
+    assert summary["answer"].startswith("**Yes**: `cppo-code` has the higher final return")
+    assert f"{summary['primary'][0]['effect']:+.1%}" in summary["answer"]
 
 
 def test_the_five_task_table_joins_each_task_from_its_study_beside_the_paper_and_lite():

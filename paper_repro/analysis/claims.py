@@ -1112,6 +1112,59 @@ def equivalence_text(row: Any) -> str:
     )
 
 
+def comparison_in_words(row: Mapping[str, Any], measure: str = "final return") -> str:
+    """A ratio comparison (a row of :func:`paper_repro.analysis.planned.planned_claims` with a
+    relative effect) in plain words for a reader new to the study: the answer with P(better) and
+    p; the effect in percent of the baseline's ``measure`` with its 90 % interval; and what that
+    interval rules out, including whether the row is equivalent within its margin.
+
+    Uses the verdict and equivalence after the family's correction where the row has them.
+    Raises ValueError when the row has no finite effect (too few runs to compare)."""
+    effect = float(row.get("effect", math.nan))
+    if not math.isfinite(effect):
+        raise ValueError(
+            f"`{row.get('target')}` vs `{row.get('baseline')}` has no effect to put in words "
+            "(fewer than one run per group, or a measure without a ratio)"
+        )
+    target, baseline = f"`{row['target']}`", f"`{row['baseline']}`"
+    lo, hi, margin = (float(row[k]) for k in ("effect_lo90", "effect_hi90", "margin"))
+    verdict = row.get("verdict_corrected") or row["verdict"]
+    stats = f"P(better) = {float(row['poi']):.2f}, p = {float(row['p_value']):.2g}"
+    answer = {
+        "holds": f"**Yes**: {target} has the higher {measure} ({stats})",
+        "does not hold": f"**No**: {target} has the lower {measure} ({stats})",
+    }.get(
+        verdict,
+        f"**Undecided** which of {target} and {baseline} has the higher {measure} ({stats})",
+    )
+    size = (
+        f"{target}'s {measure} differs from {baseline}'s by {effect:+.1%} "
+        f"(90% interval {lo:+.1%} to {hi:+.1%})"
+    )
+    equivalent = (row.get("equivalence_corrected") or row.get("equivalence")) == "equivalent"
+    if equivalent:
+        rules = (
+            f"inside ±{margin:.0%}: **equivalent**; the data rule out a gain or a loss larger "
+            "than that"
+        )
+    else:
+        if lo > 0:
+            rules = f"the data rule out a loss, and a gain larger than {hi:.1%}"
+        elif hi < 0:
+            rules = f"the data rule out a gain, and a loss larger than {-lo:.1%}"
+        else:
+            rules = (
+                f"the data rule out a gain larger than {hi:.1%} and a loss larger than {-lo:.1%}"
+            )
+        if lo >= margin or hi <= -margin:
+            rules += f"; the whole interval lies beyond the margin of ±{margin:.0%}"
+        elif lo < -margin or hi > margin:
+            rules += f"; an effect of ±{margin:.0%} is not ruled out, so not shown equivalent"
+        else:  # inside the margin, but the two one-sided tests do not both reject
+            rules += f"; inside ±{margin:.0%}, but the two one-sided tests do not both reject"
+    return f"{answer}; {size}: {rules}."
+
+
 def claims_markdown(claims: pd.DataFrame, title: str = "") -> str:
     """The verdict table as markdown: one line per claim row, intervals as '[lo, hi]'."""
 

@@ -213,6 +213,16 @@ SAME_NUMBERS: tuple[dict[str, Any], ...] = (
         "epochs of cppo-code-dose30 seed 0; benchmarks/same_evaluator.py gives identical rows "
         "for 2 levels of every disturbance of cppo-code-dose30 seed 2 and ppo-gamma0.999 seed 5",
     },
+    {
+        "kinds": ("AMD EPYC (avx2 fma)", "AMD EPYC (avx2 avx512f fma)"),
+        "envs": ("Ant-v5", "HalfCheetah-v5"),
+        "shown": "2026-12-24 on the kind without AVX-512, with the code of ac2a647 (the "
+        "paper-rest study's), against the four paper-rest runs trained on the AVX-512 kind "
+        "(ppo and cppo-code seed 0 on Ant-v5 and HalfCheetah-v5): benchmarks/same_trainer.py "
+        "gives identical progress.csv rows (22 columns) for their first 3 epochs, and "
+        "benchmarks/same_evaluator.py identical rows for 2 levels of each of their 7 "
+        "disturbance tables (28 tables)",
+    },
 )
 
 
