@@ -596,9 +596,13 @@ def update_readme(readme: str | os.PathLike, figures_dir: str | os.PathLike) -> 
     return True
 
 
-# -- the paper-budget study's section of docs/results.md ------------------------------------------
-STUDY_START = f"<!-- {STUDY_FIGURES}:start -->"  # docs/results.md's block of the front-door study
-STUDY_END = f"<!-- {STUDY_FIGURES}:end -->"
+# -- each pre-registered study's section of docs/results.md ----------------------------------------
+def study_markers(profile: str) -> tuple[str, str]:
+    """The lines between which docs/results.md holds ``profile``'s generated section."""
+    return f"<!-- {profile}:start -->", f"<!-- {profile}:end -->"
+
+
+STUDY_START, STUDY_END = study_markers(STUDY_FIGURES)  # the front-door study's section
 
 
 def _seed_range(seeds: list[int]) -> str:
@@ -610,31 +614,36 @@ def _seed_range(seeds: list[int]) -> str:
     return ("seed " if len(seeds) == 1 else "seeds ") + ", ".join(map(str, seeds))
 
 
-def study_block(figures_dir: str | os.PathLike) -> str:
-    """The "At the paper's budget: Hopper" findings, from ``figures/<the front-door study>/``:
-    how much of the grid is done, Table 1's Hopper column, the primary verdict in one sentence, each
-    secondary family's decided rows, and what the study does to lite's Hopper verdicts."""
-    folder = Path(figures_dir) / STUDY_FIGURES
-    summary = json.loads(_read(folder, STUDY_SUMMARY).read_text())
-    lines = [
-        _study_status(summary),
-        "",
-        "| cell | what it is | paper | lite (1M x 5) | best-policy, 3M | final, 3M |",
-        "|---|---|---|---|---|---|",
-        *[
-            f"| `{r['algo']}` | {r['what']} | {r['paper']} | {r['lite_best']} | {r['best']} | "
-            f"{r['final']} |"
-            for r in summary.get("table1_hopper", [])
-        ],
-        "",
-        f"- {summary.get('primary_sentence', '')}",
-    ]
+def study_block(figures_dir: str | os.PathLike, profile: str = STUDY_FIGURES) -> str:
+    """A pre-registered study's findings for its section of docs/results.md, from
+    ``figures/<profile>/`` (default: the front-door study): how much of the grid is done, its
+    Table 1 rows where it has them, the primary verdict in one sentence (and in plain words once
+    every run is in), each secondary family's decided rows, and what the study does to lite's
+    verdicts of the same comparisons."""
+    study = _STUDIES.studies[profile]
+    summary = json.loads(_read(Path(figures_dir) / profile, study.summary).read_text())
+    lines = [_study_status(summary, profile), ""]
+    table = summary.get("table1_hopper", [])
+    if table:
+        lines += [
+            "| cell | what it is | paper | lite (1M x 5) | best-policy, 3M | final, 3M |",
+            "|---|---|---|---|---|---|",
+            *[
+                f"| `{r['algo']}` | {r['what']} | {r['paper']} | {r['lite_best']} | "
+                f"{r['best']} | {r['final']} |"
+                for r in table
+            ],
+            "",
+        ]
+    lines.append(f"- {summary.get('primary_sentence', '')}")
+    if summary.get("answer"):
+        lines.append(f"- In words: {summary['answer']}")
     activity = summary.get("activity") or []
     if activity:
         cols = list(activity[0])
         lines += [
             "",
-            f"How much the CVaR term acts on the final policies (`results/{STUDY_FIGURES}/dose.csv`:"
+            f"How much the CVaR term acts on the final policies (`results/{profile}/dose.csv`:"
             " 5 fresh epochs of each final actor and critic with the run's last nu and lambda;"
             " `paper-repro dose`):",
             "",
@@ -643,25 +652,32 @@ def study_block(figures_dir: str | os.PathLike) -> str:
             *["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in activity],
             "",
         ]
-    return "\n".join(lines + _study_families(summary) + _study_vs_lite(summary))
+    return "\n".join(lines + _study_families(summary) + _study_vs_lite(summary, profile))
 
 
-def _study_status(summary: dict[str, Any]) -> str:
+def _study_status(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> str:
     """How much of the study's grid is done, and how to read its verdicts so far."""
-    done = sum(summary.get("finished_runs", {}).values())
+    done, total = sum(summary.get("finished_runs", {}).values()), study_runs(profile)
     status = (
-        f"**Status: {done} of {study_runs()} runs trained and evaluated** "
-        f"({summary.get('caption', '')})."
+        f"**Status: {done} of {total} runs trained and evaluated** ({summary.get('caption', '')})."
     )
     seeds, waiting = summary.get("analysed_seeds"), summary.get("waiting_runs", 0)
-    if seeds is not None and done < study_runs():
+    by_task = summary.get("complete_seeds")  # a study of several tasks: per task
+    if seeds is not None and done < total:
+        cells = len(_cells_of(profile))
         status += (
             f" The analysis uses the {len(seeds)} seed{'s' if len(seeds) != 1 else ''} finished"
-            f" in all six cells ({_seed_range(seeds)})"
+            f" in all {cells} cells ({_seed_range(seeds)})"
         )
         runs_wait = "run of the next seed waits" if waiting == 1 else "runs of the next seed wait"
         status += f"; {waiting} finished {runs_wait} for its other cells." if waiting else "."
-    if done < study_runs():
+    elif by_task is not None and done < total:
+        status += (
+            " The analysis uses, on each task, the seeds finished in every cell of that task ("
+            + "; ".join(f"{_short_env(e)} {_seed_range(s)}" for e, s in by_task.items())
+            + ")."
+        )
+    if done < total:
         return status + (
             " The study runs seed by seed, so a partial grid compares like with like; every"
             " verdict below is the pre-registered analysis of those runs, and with fewer than 3"
@@ -674,6 +690,13 @@ def _study_status(summary: dict[str, Any]) -> str:
         " Every verdict below is the pre-registered analysis of all of them; the looks"
         " published while the grid filled changed neither the plan nor when it stopped."
     )
+
+
+def _cells_of(profile: str) -> list[str]:
+    """The cells (algorithms and variants) of ``profile``."""
+    from paper_repro.profiles import load_profile
+
+    return list(load_profile(profile).algos)
 
 
 def _study_families(summary: dict[str, Any]) -> list[str]:
@@ -699,14 +722,20 @@ def _study_families(summary: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _study_vs_lite(summary: dict[str, Any]) -> list[str]:
-    """What the study does to lite's Hopper verdicts, every outcome named (none: an answer)."""
+def _study_vs_lite(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> list[str]:
+    """What the study does to lite's verdicts on its tasks, every outcome named (none: an
+    answer)."""
     vs, vs_rows = summary.get("vs_lite", {}), summary.get("vs_lite_rows", {})
     if not vs:
         return []
+    from paper_repro.profiles import load_profile
+
+    envs = load_profile(profile).envs
+    whose = f"Lite's {_short_env(envs[0])} verdicts" if len(envs) == 1 else "Lite's verdicts"
     lines = [
-        "- Lite's Hopper verdicts at this budget (the rows of the study that lite also asked;"
-        f" the table: `figures/{STUDY_FIGURES}/{_FRONT_STUDY.own[0]}_vs_lite.md`):"
+        f"- {whose} at this budget (the rows of the study that lite also asked"
+        + ("" if len(envs) == 1 else ", each on its own task")
+        + f"; the table: `figures/{profile}/{_STUDIES.studies[profile].own[0]}_vs_lite.md`):"
     ]
     for outcome in LITE_OUTCOMES:
         if outcome in vs:

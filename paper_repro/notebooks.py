@@ -220,15 +220,28 @@ def run_all(
                 print(f"{readme.name}: findings block rewritten from {figures.name}/")
         except FileNotFoundError as err:  # figures/ lacks the claims (e.g. --only theory_*)
             print(f"{readme.name}: findings block left as it is ({err})")
-        from paper_repro.frontdoor import STUDY_END, STUDY_START, study_block, update_block
-
-        results_md = REPO / "docs" / "results.md"
-        try:
-            if update_block(results_md, STUDY_START, STUDY_END, study_block(figures)):
-                print(f"docs/{results_md.name}: the paper-budget section rewritten")
-        except FileNotFoundError as err:
-            print(f"docs/{results_md.name}: the paper-budget section left as it is ({err})")
+        update_study_sections(figures, REPO / "docs" / "results.md")
     return done
+
+
+def update_study_sections(figures: Path, results_md: Path) -> list[str]:
+    """Rewrite each study's generated section of ``results_md`` (those between the study's
+    markers, :func:`paper_repro.frontdoor.study_markers`) from ``figures/<profile>/``; the
+    profiles whose section changed. A study whose figures are missing keeps its section."""
+    from paper_repro.frontdoor import study_block, study_markers, update_block
+
+    changed = []
+    for profile in _STUDIES.studies:
+        start, end = study_markers(profile)
+        if start not in results_md.read_text():
+            continue
+        try:
+            if update_block(results_md, start, end, study_block(figures, profile)):
+                print(f"docs/{results_md.name}: the {profile} section rewritten")
+                changed.append(profile)
+        except FileNotFoundError as err:
+            print(f"docs/{results_md.name}: the {profile} section left as it is ({err})")
+    return changed
 
 
 def run_profile_figures(

@@ -242,17 +242,59 @@ def test_the_own_task_page_runs_as_written(tmp_path, monkeypatch):
     assert action.shape == (1,)
 
 
-def test_the_paper_budget_section_matches_its_figures():
-    """docs/results.md's "At the paper's budget" block is what paper_repro.frontdoor makes from
-    figures/paper-hopper/ (rewritten by make figures), so its numbers cannot go stale."""
-    from paper_repro.frontdoor import STUDY_END, STUDY_START, study_block
+def test_each_study_section_matches_its_figures():
+    """docs/results.md's generated block of each study (paper-hopper's "At the paper's budget",
+    paper-rest's) is what paper_repro.frontdoor makes from figures/<profile>/ (rewritten by make
+    figures), so its numbers cannot go stale."""
+    from paper_repro.frontdoor import STUDY_FIGURES, study_block, study_markers
 
     text = (REPO / "docs" / "results.md").read_text()
-    block = text.split(STUDY_START, 1)[1].split(STUDY_END, 1)[0].strip("\n")
-    assert block == study_block(REPO / "figures"), (
-        "docs/results.md's paper-budget section differs from figures/paper-hopper/: run "
-        "`make figures` (or paper_repro.frontdoor.update_block) to rewrite it"
+    for profile in (STUDY_FIGURES, "paper-rest"):
+        start, end = study_markers(profile)
+        assert start in text and end in text, f"docs/results.md has no {profile} block"
+        block = text.split(start, 1)[1].split(end, 1)[0].strip("\n")
+        assert block == study_block(REPO / "figures", profile), (
+            f"docs/results.md's {profile} section differs from figures/{profile}/: run "
+            "`make figures` (or paper_repro.notebooks.update_study_sections) to rewrite it"
+        )
+
+
+def test_study_sections_are_rewritten_between_their_markers_and_kept_without_figures(tmp_path):
+    from paper_repro.frontdoor import study_markers
+    from paper_repro.notebooks import update_study_sections
+
+    start, end = study_markers("paper-rest")
+    hopper_start, hopper_end = study_markers("paper-hopper")
+    md = tmp_path / "results.md"
+    md.write_text(f"# R\n{start}\nold\n{end}\ntail\n{hopper_start}\nkept\n{hopper_end}\n")
+    (tmp_path / "figures" / "paper-rest").mkdir(parents=True)
+    summary = {
+        "caption": "profile paper-rest, 1 seed",
+        "finished_runs": {"ppo": 2, "cppo-code": 2},
+        "complete_seeds": {"Ant-v5": [0], "Walker2d-v5": []},
+        "primary_sentence": "P.",
+        "answer": None,
+    }
+    (tmp_path / "figures" / "paper-rest" / "paper_rest_summary.json").write_text(
+        json.dumps(summary)
     )
+    assert update_study_sections(tmp_path / "figures", md) == ["paper-rest"]
+    text = md.read_text()
+    assert "old" not in text and "\ntail\n" in text and "\nkept\n" in text  # no figures: kept
+    block = text.split(start, 1)[1].split(end, 1)[0]
+    assert "**Status: 4 of 100 runs trained and evaluated**" in block
+    assert (
+        "on each task, the seeds finished in every cell of that task (Ant seed 0; Walker2d" in block
+    )
+    assert "- P." in block and "In words" not in block  # no answer before every run is in
+    assert update_study_sections(tmp_path / "figures", md) == []  # unchanged: not rewritten
+    summary.update(finished_runs={"ppo": 50, "cppo-code": 50}, answer="**Yes**: it does.")
+    (tmp_path / "figures" / "paper-rest" / "paper_rest_summary.json").write_text(
+        json.dumps(summary)
+    )
+    assert update_study_sections(tmp_path / "figures", md) == ["paper-rest"]
+    block = md.read_text().split(start, 1)[1].split(end, 1)[0]
+    assert "- In words: **Yes**: it does." in block and "interim" not in block
 
 
 @pytest.mark.parametrize(
@@ -262,11 +304,11 @@ def test_the_paper_budget_section_matches_its_figures():
             19,
             [0, 1, 2],
             1,
-            "uses the 3 seeds finished in all six cells (seeds 0-2); 1 finished "
+            "uses the 3 seeds finished in all 6 cells (seeds 0-2); 1 finished "
             "run of the next seed waits for its other cells.",
         ),  # fmt: skip
-        (24, [0, 1, 2, 3], 0, "uses the 4 seeds finished in all six cells (seeds 0-3). The"),
-        (6, [0], 0, "uses the 1 seed finished in all six cells (seed 0)."),
+        (24, [0, 1, 2, 3], 0, "uses the 4 seeds finished in all 6 cells (seeds 0-3). The"),
+        (6, [0], 0, "uses the 1 seed finished in all 6 cells (seed 0)."),
         (60, list(range(10)), 0, None),  # complete: nothing is left out
     ],
 )

@@ -303,3 +303,50 @@ def test_a_comparison_in_words_says_what_its_interval_rules_out_on_each_side():
     assert f"loss larger than {-noisy['effect_lo90']:.1%}" in words
     with pytest.raises(ValueError, match="no effect to put in words"):
         C.comparison_in_words({**noisy, "effect": math.nan})
+
+
+def test_a_study_of_several_tasks_meets_lites_verdict_of_each_rows_own_task_never_its_pool():
+    def row(family, env, metric, verdict, baseline="ppo"):
+        return {
+            "family": family, "env": env, "target": "cppo-code", "baseline": baseline,
+            "disturbance": "none", "metric": metric, "verdict_corrected": verdict,
+        }  # fmt: skip
+
+    study = pd.DataFrame(
+        [
+            row("S1", "Ant-v5", "final_ret", "holds"),
+            row("S1", "Walker2d-v5", "final_ret", "undecided"),
+            row("S1", "Swimmer-v5", "final_ret", "does not hold"),
+            row("primary", "all", "final_ret", "holds"),  # pooled over three tasks
+            row("S5", "Ant-v5", "best_ret_mean", "undecided", baseline="paper:cppo"),
+        ]
+    )
+    lite = pd.DataFrame(
+        [
+            row("x", "Ant-v5", "final_ret", "undecided"),
+            row("x", "Walker2d-v5", "final_ret", "holds"),
+            row("x", "Swimmer-v5", "final_ret", "holds"),
+            row("x", "all", "final_ret", "holds"),  # lite's pool is of five tasks
+            row("x", "Hopper-v5", "final_ret", "does not hold"),
+        ]
+    )
+    both = C.compare_with_lite(study, lite, env=None)
+    assert list(both.columns) == C.LITE_COMPARISON_COLUMNS
+    assert dict(zip(both["env"], both["outcome"], strict=True)) == {
+        "Ant-v5": "decides",
+        "Walker2d-v5": "no longer decided",
+        "Swimmer-v5": "overturns",
+    }
+    words = C.lite_outcome_rows(both)
+    assert words["overturns"] == [
+        "cppo-code vs ppo: Swimmer final return (lite: holds, now: does not hold)"
+    ]
+    # One task named: every study row is read as that task's (the single-task studies).
+    one = C.compare_with_lite(study, lite, env="Hopper-v5")
+    assert set(one["lite_verdict"]) == {"does not hold"} and len(one) == 4
+    assert set(one["env"]) == {"Hopper-v5"}
+    assert list(one["outcome"]) == ["overturns", "no longer decided", "confirms", "overturns"]
+    assert C.lite_outcome_rows(one)["overturns"] == [
+        "cppo-code vs ppo: final return (lite: does not hold, now: holds), final return "
+        "(lite: does not hold, now: holds)"
+    ]

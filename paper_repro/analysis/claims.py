@@ -864,12 +864,13 @@ def lite_verdicts(figures_dir: str | Path) -> pd.DataFrame:
 DECIDED = ("holds", "does not hold")  # the verdicts that decide a row
 
 LITE_COMPARISON_COLUMNS = [
-    "family", "target", "baseline", "disturbance", "metric", "lite_verdict", "verdict", "outcome",
+    "family", "env", "target", "baseline", "disturbance", "metric", "lite_verdict", "verdict",
+    "outcome",
 ]  # fmt: skip
 
 
 def compare_with_lite(
-    study: pd.DataFrame, lite: pd.DataFrame, env: str = "Hopper-v5"
+    study: pd.DataFrame, lite: pd.DataFrame, env: str | None = "Hopper-v5"
 ) -> pd.DataFrame:
     """Each row of a study's claims (``study``: :func:`.planned.planned_claims`) beside the
     verdict the lite grid reported for the same comparison on ``env`` (``lite``: rows of the
@@ -877,11 +878,18 @@ def compare_with_lite(
     corrections, and what the study does to it: ``confirms`` (the same decided
     verdict), ``overturns`` (the opposite decided verdict), ``no longer decided`` (lite decided,
     the study not), ``decides`` (lite undecided, the study decided), ``leaves undecided``.
-    Rows without a lite counterpart (the bug cell, the paper's numbers) are left out."""
+    Rows without a lite counterpart (the bug cell, the paper's numbers) are left out.
+
+    ``env=None`` (a study of several tasks) matches each row of the study with lite's row of
+    the same task; the study's pooled rows (``env`` "all") are left out, since lite pooled
+    other tasks."""
     col = "verdict_corrected" if "verdict_corrected" in lite else "verdict"
-    ref = lite[lite["env"] == env]
     key = ["target", "baseline", "disturbance", "metric"]
-    ref = ref.drop_duplicates(key).set_index(key)[col]
+    if env is not None:
+        ref = lite[lite["env"] == env].drop_duplicates(key).set_index(key)[col]
+    else:
+        key = ["env", *key]
+        ref = lite[lite["env"] != "all"].drop_duplicates(key).set_index(key)[col]
 
     def decided(v: str) -> str | None:
         return v if v in DECIDED else None
@@ -889,6 +897,7 @@ def compare_with_lite(
     rows = []
     for r in study.itertuples():
         k = (r.target, r.baseline, r.disturbance, r.metric)
+        k = k if env is not None else (r.env, *k)
         if k not in ref.index:
             continue
         old, new = decided(str(ref[k])), decided(str(r.verdict_corrected))
@@ -901,6 +910,7 @@ def compare_with_lite(
         rows.append(
             {
                 "family": r.family,
+                "env": env or r.env,
                 "target": r.target,
                 "baseline": r.baseline,
                 "disturbance": r.disturbance,
@@ -1004,10 +1014,12 @@ def lite_outcome_rows(compared: pd.DataFrame) -> dict[str, list[str]]:
     """:func:`compare_with_lite`'s rows in words, for naming each outcome's rows in the Results:
     ``{outcome: ["<target> vs <baseline>: <measure> (lite: <verdict>, now: <verdict>), ...",
     ...]}``, one string per comparison in row order. The verdicts are left out where both are
-    plain "undecided"."""
+    plain "undecided". Over several tasks each item names its task: "Ant final return"."""
     groups: dict[str, dict[str, list[str]]] = {}
+    tasks = "env" in compared and compared["env"].nunique() > 1
     for r in compared.itertuples():
         item = _measure_label(r.disturbance, r.metric)
+        item = f"{env_family(r.env)} {item}" if tasks else item
         if not r.lite_verdict == r.verdict == "undecided":
             item += f" (lite: {r.lite_verdict}, now: {r.verdict})"
         by_pair = groups.setdefault(r.outcome, {})
