@@ -350,3 +350,28 @@ def test_a_study_of_several_tasks_meets_lites_verdict_of_each_rows_own_task_neve
         "cppo-code vs ppo: final return (lite: does not hold, now: holds), final return "
         "(lite: does not hold, now: holds)"
     ]
+
+
+def test_the_rows_of_a_study_of_several_tasks_are_named_with_their_task():
+    def row(env, verdict, baseline="ppo", p=0.01):
+        return {
+            "family": "S", "env": env, "target": "cppo-code", "baseline": baseline,
+            "disturbance": "none", "metric": "final_ret", "verdict_corrected": verdict,
+            "iqm_target": 10.0, "iqm_baseline": 20.0, "poi": 0.1, "p_value": p,
+            "effect": math.nan,
+        }  # fmt: skip
+
+    several = pd.DataFrame([row("Ant-v5", "holds"), row("all", "holds"), row("Swimmer-v5", "x")])
+    assert C.decided_rows(several)["S"] == [
+        "cppo-code vs ppo, final return on Ant: holds",
+        "cppo-code vs ppo, final return over the tasks: holds",
+    ]
+    one = several.assign(env="Hopper-v5")
+    assert C.decided_rows(one)["S"] == ["cppo-code vs ppo, final return: holds"] * 2
+    # Against a published number with too few runs for Welch's test: said so, no "nan".
+    paper = pd.DataFrame([row("Ant-v5", "undecided", "paper:cppo", math.nan), row("Ant-v5", "x")])
+    (first, _) = C.family_numbers(paper, "S")
+    assert first == (
+        "cppo-code vs the paper's cppo, final return: the paper's mean 20; too few runs for "
+        "Welch's test; undecided"
+    )

@@ -68,14 +68,18 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert primary["verdict"] == "holds" and primary["n_target"] == 6  # runs per task
     assert 0.15 < primary["effect"] < 0.25
     assert primary["equivalence_corrected"] != "equivalent"
-    assert summary["primary_sentence"].startswith("*Interim look at 6 of 7 seeds")
+    assert summary["primary_sentence"].startswith(
+        "*Interim look, not the study's result* (complete seeds of 7 per task: Ant 6, Walker2d 6)"
+    )
     assert "pooled over Ant, Walker2d; 6 runs against 6 per task" in summary["primary_sentence"]
     assert summary["answer"] is None  # no answer in words before every seed is in
     # Beside lite's verdict of the same task: S1's 4 per-task rows; the pooled primary has none.
     lite_rows = (figures / "paper_rest_vs_lite.md").read_text()
     assert sum(summary["vs_lite"].values()) == 4 and "| all |" not in lite_rows
     assert set(summary["decided_rows"]) == {"primary", "S1", "S6 dose"}
-    assert summary["decided_rows"]["primary"] == ["cppo-code vs ppo, final return: holds"]
+    assert summary["decided_rows"]["primary"] == [
+        "cppo-code vs ppo, final return over the tasks: holds"
+    ]
     assert len(summary["family_numbers"]["S1 return per task"]) == 0  # not a family here
     assert {r["family"] for r in summary["rows"]} == {"primary", "S1", "S6 dose"}
     claims = pd.read_csv(figures / "paper_rest_claims.csv")

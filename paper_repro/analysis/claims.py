@@ -934,20 +934,33 @@ def _measure_label(disturbance: str, metric: str) -> str:
     return METRIC_NAMES.get(metric, metric) + where
 
 
-def row_label(target: str, baseline: str, disturbance: str, metric: str) -> str:
+def row_label(target: str, baseline: str, disturbance: str, metric: str, env: str = "") -> str:
     """One claim row in words: ``"cppo-code vs ppo, drop under mass"``; a baseline
-    ``paper:<algo>`` reads "the paper's <algo>"."""
-    return f"{_comparison_label(target, baseline)}, {_measure_label(disturbance, metric)}"
+    ``paper:<algo>`` reads "the paper's <algo>"; with ``env``, the task follows: "..., on Ant"
+    ("over the tasks" for a pooled row, env "all")."""
+    label = f"{_comparison_label(target, baseline)}, {_measure_label(disturbance, metric)}"
+    if not env:
+        return label
+    return label + (" over the tasks" if env == "all" else f" on {env_family(env)}")
+
+
+def _labels(claims: pd.DataFrame) -> list[str]:
+    """:func:`row_label` of each row of ``claims``, naming the task where the rows have several."""
+    tasks = "env" in claims and claims["env"].nunique() > 1
+    return [
+        row_label(r.target, r.baseline, r.disturbance, r.metric, r.env if tasks else "")
+        for r in claims.itertuples()
+    ]
 
 
 def decided_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
     """``{family: ["<row label>: <verdict>", ...]}`` of the rows decided after the family's
-    correction (``verdict_corrected``), in plan order; a family with none maps to []."""
+    correction (``verdict_corrected``), in plan order; a family with none maps to []. Rows of
+    several tasks name their task."""
     out: dict[str, list[str]] = {}
-    for r in claims.itertuples():
+    for r, label in zip(claims.itertuples(), _labels(claims), strict=True):
         rows = out.setdefault(r.family, [])
         if r.verdict_corrected in DECIDED:
-            label = row_label(r.target, r.baseline, r.disturbance, r.metric)
             rows.append(f"{label}: {r.verdict_corrected}")
     return out
 
@@ -973,10 +986,9 @@ def equivalent_rows(claims: pd.DataFrame) -> dict[str, list[str]]:
     """``{family: ["<row label>: <effect> (90 % [lo, hi]) in +-<margin>", ...]}`` of the rows
     that are equivalent after the family's correction, in plan order (every family listed)."""
     out: dict[str, list[str]] = {}
-    for r in claims.itertuples():
+    for r, label in zip(claims.itertuples(), _labels(claims), strict=True):
         rows = out.setdefault(r.family, [])
         if getattr(r, "equivalence_corrected", "") == "equivalent":
-            label = row_label(r.target, r.baseline, r.disturbance, r.metric)
             rows.append(
                 f"{label}: {r.effect:+.1%} (90 % [{r.effect_lo90:+.1%}, {r.effect_hi90:+.1%}]) "
                 f"in ±{r.margin:.0%}"
@@ -990,9 +1002,12 @@ def family_numbers(claims: pd.DataFrame, family: str) -> list[str]:
     and P(target better), or for a row against a published number our mean, the paper's and
     Welch's p."""
     out = []
+    labels = dict(zip(claims.index, _labels(claims), strict=True))  # the task named by all rows
     for r in claims[claims["family"] == family].itertuples():
-        label = row_label(r.target, r.baseline, r.disturbance, r.metric)
-        if str(r.baseline).startswith("paper:"):
+        label = labels[r.Index]
+        if str(r.baseline).startswith("paper:") and not np.isfinite(r.p_value):
+            stats = f"the paper's mean {r.iqm_baseline:.0f}; too few runs for Welch's test"
+        elif str(r.baseline).startswith("paper:"):
             stats = (
                 f"mean {r.iqm_target:.0f} against {r.iqm_baseline:.0f}, Welch p = {r.p_value:.2g}"
             )
