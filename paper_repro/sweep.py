@@ -762,8 +762,10 @@ def copy_study_runs(src: str | Path, dst: str | Path) -> list[str]:
     Copies every run folder that is trained and evaluated in ``src`` and absent from ``dst``
     (without :data:`NOT_COPIED`), then ``src``'s merged tables (``eval/``, ``risk.csv``) and
     manifest, then makes ``dst`` portable and stamps its tables (:func:`make_portable`,
-    :func:`stamp_identity`). Runs already in ``dst`` are not touched. Returns the copied runs'
-    folders relative to ``dst``."""
+    :func:`stamp_identity`). A run already in ``dst`` is left as it is, unless ``src``
+    evaluated it again (its ``eval/done.json`` differs, for instance a new evaluation
+    fingerprint): then its ``eval/`` folder is brought over. Returns the copied or refreshed
+    runs' folders relative to ``dst``."""
     import shutil
 
     src, dst = Path(src), Path(dst)
@@ -773,10 +775,22 @@ def copy_study_runs(src: str | Path, dst: str | Path) -> list[str]:
     for done in sorted(src.glob(f"runs/*/*/seed*/eval/{runfolder.DONE}")):
         run = done.parent.parent
         rel = portable_path(run, src)
-        if (dst / rel).exists() or not (run / runfolder.DONE).is_file():
+        if not (run / runfolder.DONE).is_file():
             continue
-        shutil.copytree(run, dst / rel, ignore=shutil.ignore_patterns(*NOT_COPIED))
-        copied.append(rel)
+        if not (dst / rel).exists():
+            shutil.copytree(run, dst / rel, ignore=shutil.ignore_patterns(*NOT_COPIED))
+            copied.append(rel)
+        elif not (dst / rel / "eval" / runfolder.DONE).is_file() or read_json(done) != read_json(
+            dst / rel / "eval" / runfolder.DONE
+        ):
+            # Evaluated again (the eval tables may be unchanged: their hashes say so).
+            shutil.copytree(
+                done.parent,
+                dst / rel / "eval",
+                ignore=shutil.ignore_patterns(*NOT_COPIED),
+                dirs_exist_ok=True,
+            )
+            copied.append(rel)
     for table in [*sorted(src.glob("eval/*.csv")), src / "risk.csv", src / runfolder.MANIFEST]:
         if table.is_file():
             (dst / portable_path(table, src)).parent.mkdir(parents=True, exist_ok=True)

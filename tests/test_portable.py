@@ -194,5 +194,17 @@ def test_a_study_moves_between_a_frozen_checkout_and_main_without_changing_a_byt
     assert not (main / newest / ".train.lock").exists()
     assert {k: v for k, v in snapshot(main).items() if k.startswith(older + "/")} == before
     assert copy_study_runs(frozen, main) == []
+    # The frozen checkout evaluates a run again (a new evaluation fingerprint, the same tables):
+    # main's run takes the new marker and keeps its tables, stamped as before.
+    marker = frozen / older / "eval" / "done.json"
+    redone = {**json.loads(marker.read_text()), "fingerprint": "0123456789abcdef"}
+    marker.write_text(json.dumps(redone))
+    assert copy_study_runs(frozen, main) == [older]
+    assert json.loads((main / older / "eval" / "done.json").read_text()) == redone
+    after = contents(snapshot(main))
+    assert {k: v for k, v in after.items() if not k.endswith("done.json")} == {
+        k: v for k, v in expected.items() if not k.endswith("done.json")
+    }
+    assert copy_study_runs(frozen, main) == []
     with pytest.raises(FileNotFoundError, match="not a swept results folder"):
         copy_study_runs(tmp_path / "nowhere", main)
