@@ -777,19 +777,14 @@ def copy_study_runs(src: str | Path, dst: str | Path) -> list[str]:
         rel = portable_path(run, src)
         if not (run / runfolder.DONE).is_file():
             continue
+        ignore = shutil.ignore_patterns(*NOT_COPIED)
+        theirs = dst / rel / "eval" / runfolder.DONE
         if not (dst / rel).exists():
-            shutil.copytree(run, dst / rel, ignore=shutil.ignore_patterns(*NOT_COPIED))
+            shutil.copytree(run, dst / rel, ignore=ignore)
             copied.append(rel)
-        elif not (dst / rel / "eval" / runfolder.DONE).is_file() or read_json(done) != read_json(
-            dst / rel / "eval" / runfolder.DONE
-        ):
+        elif not theirs.is_file() or read_json(done) != read_json(theirs):
             # Evaluated again (the eval tables may be unchanged: their hashes say so).
-            shutil.copytree(
-                done.parent,
-                dst / rel / "eval",
-                ignore=shutil.ignore_patterns(*NOT_COPIED),
-                dirs_exist_ok=True,
-            )
+            shutil.copytree(done.parent, theirs.parent, ignore=ignore, dirs_exist_ok=True)
             copied.append(rel)
     for table in [*sorted(src.glob("eval/*.csv")), src / "risk.csv", src / runfolder.MANIFEST]:
         if table.is_file():

@@ -55,13 +55,17 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     profile = tmp_path / "tiny-rest.toml"
     profile.write_text(toml_dumps(plan))
     figures = tmp_path / "figures"
-    run_notebook(
-        NOTEBOOKS / "paper_rest.ipynb",
-        {"figures_dir": str(figures), "quick": True, "profile": str(profile),
-         "results_dir": str(results)},
-        out_dir=tmp_path / "build",
-    )  # fmt: skip
-    summary = json.loads((figures / "paper_rest_summary.json").read_text())
+
+    def run_paper_rest() -> dict:
+        run_notebook(
+            NOTEBOOKS / "paper_rest.ipynb",
+            {"figures_dir": str(figures), "quick": True, "profile": str(profile),
+             "results_dir": str(results)},
+            out_dir=tmp_path / "build",
+        )  # fmt: skip
+        return json.loads((figures / "paper_rest_summary.json").read_text())
+
+    summary = run_paper_rest()
     # Walker2d's seed 6 has only its ppo run (unfinished): seed 6 waits on that task alone.
     assert summary["complete_seeds"] == {"Ant-v5": list(range(6)), "Walker2d-v5": list(range(6))}
     (primary,) = summary["primary"]
@@ -92,13 +96,7 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     # With the profile's every seed in (here: a profile of the six finished ones), the look is
     # the study's result: no interim mark, and the answer in words for the README.
     profile.write_text(toml_dumps({**plan, "seeds": list(range(6))}))
-    run_notebook(
-        NOTEBOOKS / "paper_rest.ipynb",
-        {"figures_dir": str(figures), "quick": True, "profile": str(profile),
-         "results_dir": str(results)},
-        out_dir=tmp_path / "build",
-    )  # fmt: skip
-    summary = json.loads((figures / "paper_rest_summary.json").read_text())
+    summary = run_paper_rest()
     assert not summary["primary_sentence"].startswith("*Interim")
     assert summary["answer"].startswith("**Yes**: `cppo-code` has the higher final return")
     assert f"{summary['primary'][0]['effect']:+.1%}" in summary["answer"]
