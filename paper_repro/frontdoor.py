@@ -15,6 +15,13 @@ Inputs (all in the figures folder):
 * ``ablation_discount_summary.json`` (the ``ablation_discount`` notebook): ``verdicts``, one
   row per comparison of the 2 x 2 design.
 
+The findings open with the lead study of ``notebooks/studies.toml`` (``lead``: the paper's budget
+on all five tasks): per task, what the CVaR term does to the final return at a matched discount
+and as the paper compares, each from the claims table of the study that ran the task
+(``figures/<study>/<own>_claims.csv``, rows chosen by
+:func:`paper_repro.analysis.claims.cvar_term_rows`), and the pooled primary once its study is
+complete; then the front-door study's answer, the other pre-registered studies, and lite.
+
 Every verdict is read through :func:`verdict_of`, which prefers a corrected verdict
 (``verdict_corrected``, for example after a multiple-testing correction) where a row has one.
 """
@@ -49,6 +56,12 @@ def study_runs(profile: str = STUDY_FIGURES) -> int:
     from paper_repro.profiles import load_profile
 
     return len(load_profile(profile).jobs())
+
+
+def _profile(profile: str) -> Any:
+    from paper_repro.profiles import load_profile
+
+    return load_profile(profile)
 
 
 def study_design(profile: str) -> str:
@@ -341,7 +354,7 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
     figures = Path(figures_dir)
     claims = _with_verdicts(read_table(_read(figures, CLAIMS_TABLE)))
     header = "| the paper's claim | " + " | ".join(TARGETS.values()) + " |"
-    study = _study_lines(figures) + _other_study_lines(figures)
+    study = _lead_lines(figures) + _study_lines(figures) + _other_study_lines(figures)
     lines = [*study, ""] if study else []
     lines += [
         f"**On the lite grid**, the detail ({_caption(figures)}): ✓ holds, ✗ does not hold, "
@@ -406,6 +419,124 @@ def findings_block(figures_dir: str | os.PathLike) -> str:
     return "\n".join(lines)
 
 
+def _lead_lines(figures: Path) -> list[str]:
+    """The lead study's answer over its tasks (notebooks/studies.toml's ``lead``): a heading with
+    the runs so far, one table row per task with what the CVaR term does to the final return (at
+    a matched discount, and as the paper compares), each from the claims table of the study that
+    ran the task, and the primary of the study whose primary pools tasks. A task whose study is
+    still running says so and gives no number. None without every read study's figures."""
+    lead = _STUDIES.lead
+    if lead is None:
+        return []
+    from paper_repro.analysis.claims import cell_discounts, cvar_term_rows
+    from paper_repro.profiles import load_profile
+
+    prof = load_profile(lead.profile)
+    by_env: dict[str, tuple[str, pd.DataFrame, dict[str, Any]]] = {}
+    done = total = 0
+    pooled: list[str] = []
+    for name in dict.fromkeys(Path(ref.results).name for ref in prof.references):
+        study = _STUDIES.studies[name]
+        claims_path = figures / name / f"{study.own[0]}_claims.csv"
+        summary_path = figures / name / study.summary
+        if not (claims_path.is_file() and summary_path.is_file()):
+            return []
+        summary = json.loads(summary_path.read_text())
+        finished, runs = sum(summary.get("finished_runs", {}).values()), study_runs(name)
+        done, total = done + finished, total + runs
+        study_prof = load_profile(name)
+        plan = study_prof.plan
+        claims = read_table(claims_path)
+        rows = cvar_term_rows(claims, cell_discounts(study_prof), plan.exploratory if plan else ())
+        state = dict(
+            summary, complete=finished >= runs, margin_after=plan and plan.margin_set_after
+        )
+        for env in study_prof.envs:
+            by_env[env] = (name, rows[rows["env"] == env], state)
+        primary = (summary.get("primary") or [{}])[0]
+        if primary.get("env", "all") == "all" and len(study_prof.envs) > 1:
+            pooled.append(_pooled_line(name, study_prof, summary, finished >= runs))
+    link = " and ".join(f"[`{n}`](profiles/{n}.toml)" for n in dict.fromkeys(
+        n for n, _, _ in by_env.values()))  # fmt: skip
+    lines = [
+        f"**{lead.title}** ({study_design(lead.profile)}; {done} of {total} runs of the "
+        f"pre-registered {link}; [evidence]({lead.evidence})). The question: {lead.question}",
+        *pooled,
+        "- **Task by task**, on final return: the effect of the first cell over the second (its "
+        "IQM, relative) with its 90% interval, and the verdict after the family's correction:",
+        "",
+        "| task | CPPO's discount | the CVaR term alone (both at the same discount) | "
+        "`cppo-code` vs `ppo`, as the paper compares |",
+        "|---|---|---|---|",
+    ]
+    for env in prof.envs:
+        if env not in by_env:
+            continue
+        name, rows, state = by_env[env]
+        gamma = _profile(name).run_config(TERM_CELL, env).gamma
+        if not state["complete"]:
+            seeds = (state.get("complete_seeds") or {}).get(env, state.get("analysed_seeds", []))
+            running = f"running: {len(seeds)} of {len(_profile(name).seeds)} seeds"
+            lines.append(f"| {_short_env(env)} | {gamma:g} | {running} | {running} |")
+            continue
+        after = bool(state["margin_after"])
+        term = rows[rows["comparison"] == "term"].to_dict("records")
+        paper = rows[rows["comparison"] == "paper"].to_dict("records")
+        term_cell = "; ".join(_term_cell(r, after, len(term) > 1) for r in term) or "not asked"
+        same = any((r["target"], r["baseline"]) == (TERM_CELL, "ppo") for r in term)
+        paper_cell = (
+            "the same comparison"
+            if same
+            else "; ".join(_term_cell(r, after) for r in paper) or "not asked"
+        )
+        lines.append(f"| {_short_env(env)} | {gamma:g} | {term_cell} | {paper_cell} |")
+    return [*lines, ""]
+
+
+TERM_CELL = "cppo-code"  # the authors' CPPO at its per-task settings: whose discount a task has
+
+
+def _term_cell(row: Mapping[str, Any], margin_after: bool = False, named: bool = False) -> str:
+    """One comparison of the lead table: "+2.5% [-2.2%, +8.3%], undecided; equivalent" (an
+    equivalence on a margin set after the study says so), with its cells and discount first
+    when a task has two such rows."""
+    effect = row.get("effect")
+    if effect is None or not math.isfinite(float(effect)):
+        return "too few runs"
+    verdict = row.get("verdict_corrected") or "undecided"
+    verdict = f"**{verdict}**" if verdict in ("holds", "does not hold") else verdict
+    text = (
+        f"{float(effect):+.1%} [{float(row['effect_lo90']):+.1%}, "
+        f"{float(row['effect_hi90']):+.1%}], {verdict}"
+    )
+    if row.get("equivalence_corrected") == "equivalent":
+        text += "; **equivalent**" + (" (margin set after the study)" if margin_after else "")
+    if row.get("exploratory"):
+        text += " (exploratory)"
+    if named:
+        text = f"at {row['gamma_target']:g} (`{row['target']}` vs `{row['baseline']}`): {text}"
+    return text
+
+
+def _pooled_line(name: str, prof: Any, summary: Mapping[str, Any], complete: bool) -> str:
+    """The pooled primary of a study of several tasks: running, or its answer in plain words."""
+    envs = _names([_short_env(e) for e in prof.envs if e in _primary_envs(prof)])
+    head = f"- **Where the term acts** ({envs} pooled, the primary of `{name}`)"
+    primary = (summary.get("primary") or [{}])[0]
+    effect = primary.get("effect")
+    if not complete or effect is None or not math.isfinite(float(effect)):
+        done = sum(summary.get("finished_runs", {}).values())
+        return f"{head}: no answer before every run is in ({done} of {study_runs(name)} runs)."
+    return f"{head}: {comparison_in_words(primary)}"
+
+
+def _primary_envs(prof: Any) -> tuple[str, ...]:
+    """The tasks a profile's primary pools (all of them if its plan does not say)."""
+    plan = prof.plan
+    rows = [r for r in (plan.rows if plan else ()) if r.family == "primary"]
+    return rows[0].envs if rows else tuple(prof.envs)
+
+
 def _study_lines(figures: Path) -> list[str]:
     """The pre-registered study's answer for the README, in plain words: its primary verdict,
     how large the effect is and what that rules out (none without its figures)."""
@@ -422,11 +553,13 @@ def _study_lines(figures: Path) -> list[str]:
     primary = (summary.get("primary") or [{}])[0]
     effect = primary.get("effect")
     if primary and effect is not None and math.isfinite(effect):
-        # paper-hopper's margin was set after its runs (the bounds issue): say so beside it.
-        lines.append(
-            f"- The answer: {comparison_in_words(primary)} (The equivalence is exploratory: "
-            "the margin was set after the study.)"
+        plan = _profile(front.profile).plan
+        after = (
+            " (The equivalence is exploratory: the margin was set after the study.)"
+            if plan and plan.margin_set_after
+            else ""
         )
+        lines.append(f"- The answer: {comparison_in_words(primary)}{after}")
     else:
         lines.append(f"- {summary.get('primary_sentence', '')}")
     return lines + _study_reading(summary)
@@ -437,9 +570,11 @@ def _other_study_lines(figures: Path) -> list[str]:
     a ``question``): the ones still running with their runs so far, each complete one with its
     primary in its notebook's words (``<own>_summary.json``'s ``primary_sentence``)."""
     running, done = [], []
+    lead = _STUDIES.lead
+    read = {Path(r.results).name for r in _profile(lead.profile).references} if lead else set()
     for s in _STUDIES.studies.values():
-        if not s.question or s.front_door:
-            continue
+        if not s.question or s.front_door or s.lead or s.profile in read:
+            continue  # the lead's studies are in its lines
         path = figures / s.profile / s.summary
         summary = json.loads(path.read_text()) if path.is_file() else {}
         finished, total = sum(summary.get("finished_runs", {}).values()), study_runs(s.profile)

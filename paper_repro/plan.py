@@ -7,6 +7,7 @@ over its envs::
 
     [analysis]
     margin = 0.10                       # the equivalence margin of every measure (relative)
+    margin_set_after = false            # true: the margin came after the runs (exploratory)
 
     [[analysis.rows]]
     family = "primary"
@@ -72,7 +73,7 @@ LOWER_IS_BETTER = frozenset({"drop", "norm_drop", "vfr_mc_099", "vfr_mc", "vfr_c
 MEASURES = (*TRAINING_MEASURES, *ROBUSTNESS_MEASURES, *RUN_MEASURES)
 PAPER_ALGOS = ("vpg", "trpo", "ppo", "pg-cmdp", "cppo")  # the rows of the paper's Table 1
 SIGNS = ("negative", "positive")
-_PLAN_KEYS = ("margin", "rows", "exploratory", "spelled_out", "statements")
+_PLAN_KEYS = ("margin", "margin_set_after", "rows", "exploratory", "spelled_out", "statements")
 _ROW_KEYS = {
     "family", "kind", "target", "baseline", "envs", "pooled", "measures", "disturbances",
     "cells", "x", "sign",
@@ -107,14 +108,16 @@ class PlannedRow:
 class Plan:
     """A study's plan: its rows; the families added after the study (``exploratory``, never
     changing a registered family's rows); the families whose every row its results spell out
-    in numbers, decided or not (``spelled_out``); and one sentence per family saying what its
-    rows claim (``statements``)."""
+    in numbers, decided or not (``spelled_out``); one sentence per family saying what its
+    rows claim (``statements``); and whether the equivalence margin was set after the study ran
+    (``margin_set_after``: its equivalence verdicts are then exploratory)."""
 
     margin: float
     rows: tuple[PlannedRow, ...]
     exploratory: tuple[str, ...] = ()
     spelled_out: tuple[str, ...] = ()
     statements: Mapping[str, str] = field(default_factory=dict)
+    margin_set_after: bool = False
 
     @property
     def families(self) -> list[str]:
@@ -181,8 +184,16 @@ def parse_plan(
             f'analysis.statements must be a table of family = "sentence"; got {statements!r}'
         )
     _check_families(sorted(statements), families, "analysis.statements")
+    after = data.get("margin_set_after", False)
+    if not isinstance(after, bool):
+        raise ValueError(f"analysis.margin_set_after must be true or false; got {after!r}")
     return Plan(
-        float(margin), tuple(rows), named["exploratory"], named["spelled_out"], dict(statements)
+        float(margin),
+        tuple(rows),
+        named["exploratory"],
+        named["spelled_out"],
+        dict(statements),
+        after,
     )
 
 

@@ -82,7 +82,7 @@ from pathlib import Path
 from typing import Any
 
 from paper_repro.algos import CONFIGS
-from paper_repro.config import did_you_mean, make_config
+from paper_repro.config import BaseConfig, did_you_mean, make_config
 from paper_repro.disturbances import UNDISTURBED
 from paper_repro.disturbances import get as get_disturbance
 from paper_repro.disturbances import names as disturbance_names
@@ -254,6 +254,21 @@ class Profile:
             out.update(self.variants[name].overrides)
         out.update(self.algo_overrides.get(name, {}))
         return out
+
+    def run_config(self, name: str, env_id: str) -> BaseConfig:
+        """The config an entry of ``algos`` trains with on ``env_id`` (at the first seed):
+        :meth:`run_overrides` over the algorithm's defaults and its per-task settings. A
+        ValueError names the entry and the task when it does not build."""
+        ov = self.run_overrides(name, env_id)
+        for k in ("algo", "env_id", "seed"):
+            if k in ov:
+                raise ValueError(f"overrides may not set {k!r}; use the algos/envs/seeds lists")
+        base = self.base_algo(name)
+        try:
+            return make_config(base, {**ov, "env_id": env_id, "seed": self.seeds[0]})
+        except ValueError as err:
+            what = f"variant {name} ({base})" if name in self.variants else name
+            raise ValueError(f"overrides for {what} on {env_id}: {err}") from None
 
     def jobs(self) -> list[Job]:
         """Every (algo, env, seed) to train, ordered env, seed, algo (slow environments are not
@@ -514,17 +529,13 @@ def _check_run_configs(profile: Profile) -> None:
     """Every run's config must build: make_config checks keys, types and ranges."""
     for env_id in profile.envs:
         for name in profile.algos_for(env_id):
-            ov = profile.run_overrides(name, env_id)
-            for k in ("algo", "env_id", "seed"):
-                if k in ov:
-                    raise ValueError(f"overrides may not set {k!r}; use the algos/envs/seeds lists")
-            base = profile.base_algo(name)
-            what = f"variant {name} ({base})" if name in profile.variants else name
-            try:
-                cfg = make_config(base, {**ov, "env_id": env_id, "seed": profile.seeds[0]})
-            except ValueError as err:
-                raise ValueError(f"overrides for {what} on {env_id}: {err}") from None
+            cfg = profile.run_config(name, env_id)
             if cfg.total_steps < cfg.steps_per_epoch:
+                what = (
+                    f"variant {name} ({profile.base_algo(name)})"
+                    if name in profile.variants
+                    else name
+                )
                 raise ValueError(
                     f"{what} on {env_id}: total_steps ({cfg.total_steps}) is below "
                     f"steps_per_epoch ({cfg.steps_per_epoch}): not even one epoch"

@@ -18,7 +18,9 @@ from typing import Any
 from paper_repro.algos import REGISTRY
 
 STUDIES_FILE = Path(__file__).resolve().parent.parent / "notebooks" / "studies.toml"
-_STUDY_KEYS = {"notebooks", "own", "front_door", "table1", "question", "title", "evidence"}
+_STUDY_KEYS = {
+    "notebooks", "own", "front_door", "lead", "table1", "question", "title", "evidence",
+}  # fmt: skip
 _VARIANT_KEYS = {"algo", "label", "color"}
 _HEX = set("0123456789abcdefABCDEF")
 
@@ -41,7 +43,9 @@ class StudyFigures:
     ``table1``: the rows of its Table 1 beside the paper's, in order; ``question``: what a
     pre-registered study asks, in plain words (the README's findings name it with its state);
     ``title`` and ``evidence`` (a link into docs/): how the front-door study's answer is
-    headed in the README."""
+    headed in the README; ``lead``: the README's findings open with this study's per-task table
+    of what the CVaR term does (a profile that reads the runs of other studies: each task from
+    the study that ran it), above the front-door study."""
 
     profile: str
     notebooks: tuple[str, ...]
@@ -51,6 +55,7 @@ class StudyFigures:
     question: str = ""
     title: str = ""
     evidence: str = ""
+    lead: bool = False
 
     @property
     def summary(self) -> str:
@@ -120,6 +125,12 @@ class Studies:
         """The study the README's findings lead with (None: no study has front_door = true)."""
         return next((s for s in self.studies.values() if s.front_door), None)
 
+    @property
+    def lead(self) -> StudyFigures | None:
+        """The study whose per-task table opens the README's findings (None: no study has
+        lead = true)."""
+        return next((s for s in self.studies.values() if s.lead), None)
+
 
 def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
     """Check and build :class:`Studies` from the parsed TOML ``data``; a ValueError says what is
@@ -154,13 +165,18 @@ def parse_studies(data: dict[str, Any], where: str = "studies.toml") -> Studies:
         title, evidence = spec.get("title", ""), spec.get("evidence", "")
         if not isinstance(title, str) or not isinstance(evidence, str) or evidence[:1] == "/":
             raise ValueError(f"{at}: title and evidence must be strings, evidence a relative link")
-        if front and not (title and question and evidence):
-            raise ValueError(f"{at}: the front-door study needs a title, a question and evidence")
+        lead = spec.get("lead", False)
+        if not isinstance(lead, bool):
+            raise ValueError(f"{at}: lead must be true or false")
+        if (front or lead) and not (title and question and evidence):
+            which = "front-door" if front else "lead"
+            raise ValueError(f"{at}: the {which} study needs a title, a question and evidence")
         studies[profile] = StudyFigures(
-            profile, tuple(notebooks), tuple(own), front, table1, question, title, evidence
+            profile, tuple(notebooks), tuple(own), front, table1, question, title, evidence, lead
         )
-    if sum(s.front_door for s in studies.values()) > 1:
-        raise ValueError(f"{where}: front_door is true for more than one study")
+    for key in ("front_door", "lead"):
+        if sum(getattr(s, key) for s in studies.values()) > 1:
+            raise ValueError(f"{where}: {key} is true for more than one study")
     claimed = [nb for s in studies.values() for nb in s.own]
     if len(claimed) != len(set(claimed)):
         raise ValueError(f"{where}: a notebook is the own notebook of two studies: {claimed}")

@@ -137,8 +137,9 @@ def test_the_readmes_findings_are_those_of_the_shipped_figures():
         "paper_repro.frontdoor.update_readme) to rewrite them"
     )
     lines = [line for line in block.splitlines() if line.strip()]
-    # the front-door study (4), the other pre-registered studies (1-2), lite's table (8), notes
-    assert 5 <= len(lines) <= 18
+    # the lead's five-task table (10), the front-door study (4), the other pre-registered
+    # studies (1-2), lite's table (8), notes
+    assert 5 <= len(lines) <= 30
     assert max(len(line.split()) for line in lines if not line.startswith("|")) <= 95
 
 
@@ -402,13 +403,14 @@ def test_the_findings_begin_with_the_studys_answer_when_its_figures_are_there(tm
     for name in (CLAIMS_TABLE, CLAIMS_SUMMARY, ABLATION_SUMMARY):
         shutil.copy(REPO / "figures" / name, figures / name)
     without = findings_block(figures)
-    assert "At the paper's budget" not in without  # lite's figures alone: no study line
+    assert "At the paper's budget" not in without and "The Hopper study" not in without
     (figures / STUDY_FIGURES).mkdir()
     summary = {"finished_runs": {"ppo": 7, "trpo": 5}, "primary_sentence": "**Primary**: x."}
     (figures / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
     lines = findings_block(figures).splitlines()
-    # The answer at the paper's budget comes first, then lite's detail.
-    assert lines[0].startswith("**At the paper's budget** (Hopper, 10 seeds x 3M steps, 12 of 60")
+    # The Hopper study's answer comes first (the lead's table needs paper-rest's figures too),
+    # then lite's detail.
+    assert lines[0].startswith("**The Hopper study** (Hopper, 10 seeds x 3M steps, 12 of 60")
     assert "(docs/results.md#at-the-papers-budget-hopper)" in lines[0]
     assert lines[1] == "- **Primary**: x."  # a summary without the effect: its sentence alone
     assert any(line.startswith("**On the lite grid**") for line in lines[2:])
@@ -419,30 +421,37 @@ def test_the_findings_name_each_other_pre_registered_study_running_or_with_its_p
     from paper_repro.frontdoor import _other_study_lines, study_runs
     from paper_repro.studies import load_studies
 
-    studies = [s for s in load_studies().studies.values() if s.question and not s.front_door]
-    assert {s.profile for s in studies} >= {"dose-hopper", "paper-rest"}
-    first, other = studies[0], studies[1]
+    all_studies = load_studies()
+    read = {"paper-rest", "paper-hopper"}  # paper-budget's studies: the lead's lines give them
+    assert all_studies.lead.profile == "paper-budget"
+    studies = [
+        s
+        for s in all_studies.studies.values()
+        if s.question and not (s.front_door or s.lead or s.profile in read)
+    ]
+    assert [s.profile for s in studies] == ["dose-hopper"]
+    (first,) = studies
     total = study_runs(first.profile)
     (tmp_path / first.profile).mkdir()
     summary = tmp_path / first.profile / first.summary
     summary.write_text(json.dumps({"finished_runs": {"a": 3, "b": 4}, "primary_sentence": "P."}))
     (line,) = _other_study_lines(tmp_path)
+    assert line.startswith("- **Pre-registered and running**")
     assert (
         f"[`{first.profile}`](profiles/{first.profile}.toml): {first.question} 7 of {total}" in line
     )
-    assert f"{other.question} 0 of {study_runs(other.profile)} runs" in line  # no figures yet
     assert "P." not in line  # a partial study's interim primary is not a finding
+    assert not any(f"`{name}`" in line for name in (*read, "paper-budget"))
     summary.write_text(json.dumps({"finished_runs": {"a": total}, "primary_sentence": "P."}))
-    done, running = _other_study_lines(tmp_path)
+    (done,) = _other_study_lines(tmp_path)
     evidence = f" ([evidence]({first.evidence}))" if first.evidence else ""
     assert (
         done
         == f"- [`{first.profile}`](profiles/{first.profile}.toml) ({total} runs, pre-registered): {first.question} P{evidence}."
     )
-    assert first.profile not in running and other.profile in running
     # Where the notebook gives the answer in plain words, the line gives that instead.
     summary.write_text(
         json.dumps({"finished_runs": {"a": total}, "primary_sentence": "P.", "answer": "Yes: A."})
     )
-    done, _ = _other_study_lines(tmp_path)
+    (done,) = _other_study_lines(tmp_path)
     assert done.endswith(f"{first.question} Yes: A{evidence}.") and "P." not in done

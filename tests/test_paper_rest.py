@@ -222,3 +222,144 @@ def test_the_paper_budget_notebook_on_the_shipped_results_tabulates_what_is_ther
         assert (table.loc[table["source"] == "paper", "Ant-v5"] != "").all()
     for ext in ("png", "pdf", "md"):
         assert (figures / f"paper_budget.{ext}").stat().st_size > 0
+
+
+def _claim(env, target, baseline, family="S1", effect=0.1, metric="final_ret", dist="none"):
+    return {
+        "env": env, "target": target, "baseline": baseline, "family": family,
+        "metric": metric, "disturbance": dist, "effect": effect, "effect_lo90": effect - 0.05,
+        "effect_hi90": effect + 0.05, "margin": 0.1, "poi": 0.6, "p_value": 0.3,
+        "n_target": 10, "n_baseline": 10, "verdict_corrected": "undecided",
+        "equivalence_corrected": "not shown",
+    }  # fmt: skip
+
+
+def test_the_cvar_term_rows_are_the_pairs_at_one_discount_and_the_papers_pair():
+    """Per task: a cppo-code cell against a ppo cell at the same discount is the term; the
+    paper's pair at two discounts is "paper"; other pairs, pooled rows, other measures and
+    disturbed rows are left out; a pair asked twice is given once, from its registered family."""
+    from paper_repro.analysis.claims import cvar_term_rows
+
+    cells = {
+        ("Ant-v5", "cppo-code"): ("cppo-code", 0.99), ("Ant-v5", "ppo"): ("ppo", 0.99),
+        ("Swimmer-v5", "cppo-code"): ("cppo-code", 0.999),
+        ("Swimmer-v5", "ppo-gamma0.999"): ("ppo", 0.999),
+        ("Swimmer-v5", "ppo"): ("ppo", 0.99),
+        ("Swimmer-v5", "cppo-code-gamma0.99"): ("cppo-code", 0.99),
+    }  # fmt: skip
+    claims = pd.DataFrame(
+        [
+            _claim("all", "cppo-code", "ppo", "primary"),
+            _claim("Ant-v5", "cppo-code", "ppo", effect=-0.3),
+            _claim("Ant-v5", "cppo-code", "ppo", "E1 (exploratory)", effect=9.0),
+            _claim("Ant-v5", "cppo-code", "ppo", metric="best_ret_mean"),
+            _claim("Ant-v5", "cppo-code", "ppo", metric="drop", dist="mass"),
+            _claim("Swimmer-v5", "cppo-code", "ppo"),
+            _claim("Swimmer-v5", "cppo-code", "ppo-gamma0.999", "S3", effect=0.2),
+            _claim("Swimmer-v5", "cppo-code-gamma0.99", "ppo", "S3", effect=0.4),
+            _claim("Swimmer-v5", "ppo-gamma0.999", "ppo", "S4"),  # the discount, not the term
+            _claim("Swimmer-v5", "cppo-code-gamma0.99", "ppo-gamma0.999", "X"),  # two changes
+            _claim("Swimmer-v5", "cppo-code", "paper:cppo", "S5"),
+        ]
+    )
+    out = cvar_term_rows(claims, cells, exploratory=["E1 (exploratory)"])
+    got = list(zip(out["env"], out["comparison"], out["target"], out["baseline"], strict=True))
+    assert got == [
+        ("Ant-v5", "term", "cppo-code", "ppo"),
+        ("Swimmer-v5", "term", "cppo-code", "ppo-gamma0.999"),
+        ("Swimmer-v5", "term", "cppo-code-gamma0.99", "ppo"),
+        ("Swimmer-v5", "paper", "cppo-code", "ppo"),
+    ]
+    assert out["effect"].iloc[0] == -0.3 and not out["exploratory"].iloc[0]  # not E1's 9.0
+    assert list(out["gamma_target"]) == [0.99, 0.999, 0.99, 0.999]
+    assert list(out["gamma_baseline"]) == [0.99, 0.999, 0.99, 0.99]
+    # Only the exploratory family asks it: the row is given, and marked.
+    only_e1 = cvar_term_rows(claims.drop(index=1), cells, exploratory=["E1 (exploratory)"])
+    ant = only_e1[only_e1["env"] == "Ant-v5"]
+    assert list(ant["effect"]) == [9.0] and bool(ant["exploratory"].iloc[0])
+
+
+def test_the_cells_resolve_to_the_discounts_the_runs_train_with():
+    from paper_repro.analysis.claims import cell_discounts
+    from paper_repro.profiles import load_profile
+
+    got = cell_discounts(load_profile("paper-rest"))
+    for env in ("Ant-v5", "HalfCheetah-v5", "Walker2d-v5"):
+        assert got[env, "cppo-code"] == ("cppo-code", 0.99) and got[env, "ppo"] == ("ppo", 0.99)
+    assert got["Swimmer-v5", "cppo-code"] == ("cppo-code", 0.999)  # the authors' Swimmer setting
+    assert got["Swimmer-v5", "ppo-gamma0.999"] == ("ppo", 0.999)
+    assert got["Swimmer-v5", "cppo-code-gamma0.99"] == ("cppo-code", 0.99)
+    with pytest.raises(ValueError, match="overrides for ppo on Ant-v5: .*gamma"):
+        prof = load_profile("paper-rest")
+        prof.overrides["gamma"] = 1.5
+        prof.run_config("ppo", "Ant-v5")
+
+
+def test_the_findings_open_with_the_five_task_table_each_task_from_its_study(tmp_path):
+    """Each task's row comes from the claims table of the study that ran it: a running study's
+    tasks say so and give no number, a complete one's give its rows; the pooled primary is
+    answered only once its study is complete; without a study's figures there is no table."""
+    import shutil
+    from pathlib import Path
+
+    from paper_repro.analysis.claims import comparison_in_words
+    from paper_repro.frontdoor import _lead_lines
+
+    repo = Path(__file__).resolve().parent.parent
+    for study in ("paper-rest", "paper-hopper"):
+        shutil.copytree(repo / "figures" / study, tmp_path / study)
+    rest_summary = tmp_path / "paper-rest" / "paper_rest_summary.json"
+    summary = json.loads(rest_summary.read_text())
+    summary["finished_runs"] = {"ppo": 40, "cppo-code": 40}  # 80 of 100: still running
+    summary["complete_seeds"] = {e: list(range(8)) for e in summary["complete_seeds"]}
+    rest_summary.write_text(json.dumps(summary))
+
+    def table(lines):
+        rows = [r for r in lines if r.startswith("| ") and not r.startswith("| task")]
+        return {r.split(" | ")[0][2:]: r.split(" | ")[1:] for r in rows}
+
+    lines = _lead_lines(tmp_path)
+    assert lines[0].startswith("**At the paper's budget, all five tasks**")
+    assert "140 of 160 runs" in lines[0]  # 80 + paper-hopper's 60
+    rows = table(lines)
+    assert list(rows) == ["Ant", "HalfCheetah", "Walker2d", "Swimmer", "Hopper"]
+    for task in ("Ant", "HalfCheetah", "Walker2d", "Swimmer"):
+        assert rows[task][1:] == ["running: 8 of 10 seeds", "running: 8 of 10 seeds |"]
+    assert [rows[t][0] for t in rows] == ["0.99", "0.99", "0.99", "0.999", "0.999"]
+    hopper = pd.read_csv(tmp_path / "paper-hopper" / "paper_hopper_claims.csv")
+    final = hopper[(hopper["metric"] == "final_ret") & (hopper["disturbance"] == "none")]
+
+    def numbers(target, baseline, frame=final):
+        r = frame[(frame["target"] == target) & (frame["baseline"] == baseline)].iloc[0]
+        return f"{r.effect:+.1%} [{r.effect_lo90:+.1%}, {r.effect_hi90:+.1%}]"
+
+    assert numbers("cppo-code", "ppo-gamma0.999") in rows["Hopper"][1]
+    assert numbers("cppo-code-gamma0.99", "ppo") in rows["Hopper"][1]
+    assert numbers("cppo-code", "ppo") in rows["Hopper"][2]
+    assert "(margin set after the study)" in rows["Hopper"][1]  # paper-hopper's plan says so
+    (pooled,) = [r for r in lines if r.startswith("- **Where the term acts**")]
+    assert "no answer before every run is in (80 of 100 runs)" in pooled
+
+    summary["finished_runs"] = {"ppo": 50, "cppo-code": 50}  # complete
+    rest_summary.write_text(json.dumps(summary))
+    lines = _lead_lines(tmp_path)
+    rows = table(lines)
+    rest = pd.read_csv(tmp_path / "paper-rest" / "paper_rest_claims.csv")
+    rest = rest[(rest["metric"] == "final_ret") & (rest["disturbance"] == "none")]
+    for env in ("Ant", "HalfCheetah", "Walker2d"):
+        on = rest[rest["env"] == f"{env}-v5"]
+        assert numbers("cppo-code", "ppo", on) in rows[env][1]
+        assert rows[env][2] == "the same comparison |"
+    swimmer = rest[rest["env"] == "Swimmer-v5"]
+    assert rows["Swimmer"][1].startswith(
+        f"at 0.999 (`cppo-code` vs `ppo-gamma0.999`): {numbers('cppo-code', 'ppo-gamma0.999', swimmer)}"
+    )
+    assert numbers("cppo-code", "ppo", swimmer) in rows["Swimmer"][2]
+    assert "margin set after" not in rows["Swimmer"][1]  # paper-rest's margin is registered
+    (pooled,) = [r for r in lines if r.startswith("- **Where the term acts**")]
+    primary = summary["primary"][0]
+    assert pooled.endswith(comparison_in_words(primary))
+    assert "(Ant, HalfCheetah, Walker2d pooled" in pooled
+
+    shutil.rmtree(tmp_path / "paper-hopper")
+    assert _lead_lines(tmp_path) == []

@@ -75,6 +75,12 @@ def test_the_primary_family_must_be_one_test_and_the_margin_a_fraction():
         plan_of(row)
     with pytest.raises(ValueError, match=r"margin must be a number in \(0, 1\)"):
         plan_of({**row, "pooled": True}, margin=10)
+    pooled = {"margin": 0.1, "rows": [{**row, "pooled": True}]}
+    assert not parse_plan(pooled, ALGOS, ENVS, DISTS).margin_set_after  # registered by default
+    after = parse_plan({**pooled, "margin_set_after": True}, ALGOS, ENVS, DISTS)
+    assert after.margin_set_after
+    with pytest.raises(ValueError, match="margin_set_after must be true or false; got 'yes'"):
+        parse_plan({**pooled, "margin_set_after": "yes"}, ALGOS, ENVS, DISTS)
 
 
 def test_env_algos_and_job_order_shape_the_grid():

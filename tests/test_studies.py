@@ -28,6 +28,8 @@ def test_the_shipped_file_names_real_notebooks_and_real_profiles():
         assert notebook in runs and profile in profiles, (notebook, profile)
     front = studies.front_door
     assert front is not None and front.summary == f"{front.own[0]}_summary.json"
+    lead = studies.lead  # a read-only profile: its tasks come from the studies it reads
+    assert lead is not None and lead.profile == "paper-budget" and lead is not front
 
 
 def test_a_new_study_in_the_file_reaches_the_figures_run_and_the_front_door(tmp_path):
@@ -60,6 +62,24 @@ def test_a_new_study_in_the_file_reaches_the_figures_run_and_the_front_door(tmp_
             "needs a title, a question and evidence",
         ),
         ({"studies": {"a": {"notebooks": ["x"], "evidence": "/abs"}}}, "a relative link"),
+        ({"studies": {"a": {"notebooks": ["x"], "lead": "yes"}}}, "lead must be true or false"),
+        ({"studies": {"a": {"notebooks": ["x"], "lead": True}}}, "the lead study needs a title"),
+        (
+            {
+                "studies": {
+                    k: {
+                        "notebooks": [k],
+                        "own": [k],
+                        "lead": True,
+                        "title": "t",
+                        "question": "q",
+                        "evidence": "e",
+                    }
+                    for k in "ab"
+                }
+            },
+            "lead is true for more than one study",
+        ),  # fmt: skip
         (
             {
                 "studies": {

@@ -760,6 +760,16 @@ def cells_by_env(profile: Any) -> dict[str, list[str]]:
     return out
 
 
+def cell_discounts(profile: Any) -> dict[tuple[str, str], tuple[str, float]]:
+    """``(env, cell) -> (algorithm, gamma)`` for every cell a profile trains on each task, the
+    discount as the run's config resolves it (the algorithm's per-task settings included)."""
+    return {
+        (env, cell): (profile.base_algo(cell), float(profile.run_config(cell, env).gamma))
+        for env, cells in cells_by_env(profile).items()
+        for cell in cells
+    }
+
+
 def keep_seeds_by_env(df: pd.DataFrame, seeds: Mapping[str, Sequence[int]]) -> pd.DataFrame:
     """The rows of ``df`` (with ``env_id`` and ``seed``) whose seed is listed for its task;
     a frame without those columns as it is."""
@@ -1345,3 +1355,72 @@ def claim_figure_cells(claims: pd.DataFrame, section: str) -> pd.DataFrame:
             f"claims figure {section}: cells named twice: {out[dup].head(3).to_dict('records')}"
         )
     return out.reset_index(drop=True)
+
+
+# The rows that answer "does the CVaR term raise the return?" per task (the front door's table)
+TERM_TARGET, TERM_BASELINE = "cppo-code", "ppo"  # the algorithms whose cells the table compares
+TERM_MEASURE = "final_ret"
+TERM_COLUMNS = (
+    "env", "comparison", "target", "baseline", "gamma_target", "gamma_baseline", "family",
+    "exploratory", "n_target", "n_baseline", "poi", "p_value", "effect", "effect_lo90",
+    "effect_hi90", "margin", "verdict_corrected", "equivalence_corrected",
+)  # fmt: skip
+
+
+def cvar_term_rows(
+    claims: pd.DataFrame,
+    cells: Mapping[tuple[str, str], tuple[str, float]],
+    exploratory: Sequence[str] = (),
+) -> pd.DataFrame:
+    """Per task, the final-return rows of a study's claims table that say what the authors' CVaR
+    term does: ``comparison`` "term" for a cell of :data:`TERM_TARGET` against one of
+    :data:`TERM_BASELINE` at the same discount (only the CVaR term differs), "paper" for
+    ``cppo-code`` against ``ppo`` as the paper compares them (each at its task's discount; on a
+    task where the two discounts match the row is both, and is given once, as "term").
+
+    Args:
+        claims: the rows of :func:`paper_repro.analysis.planned.planned_claims` (per-task rows;
+            pooled ``env == "all"`` rows are left out).
+        cells: ``(env, cell) -> (algorithm, gamma)`` for every cell of the study on each task.
+        exploratory: the families added after the study; their rows are marked.
+
+    Returns:
+        :data:`TERM_COLUMNS`, one row per (task, comparison pair), "term" rows first on each task,
+        a registered family's row before an exploratory one's when a pair is asked twice.
+    """
+    rows = []
+    sel = claims[
+        (claims["metric"] == TERM_MEASURE)
+        & (claims["disturbance"] == UNDISTURBED)
+        & (claims["env"] != "all")
+    ]
+    for r in sel.to_dict("records"):
+        env, target, baseline = r["env"], r["target"], r["baseline"]
+        if (env, target) not in cells or (env, baseline) not in cells:
+            continue  # a published number, or a cell the study does not train there
+        (algo_t, gamma_t), (algo_b, gamma_b) = cells[env, target], cells[env, baseline]
+        if (algo_t, algo_b) != (TERM_TARGET, TERM_BASELINE):
+            continue
+        matched = math.isclose(gamma_t, gamma_b)
+        if not matched and (target, baseline) != (TERM_TARGET, TERM_BASELINE):
+            continue  # two variants at two discounts: neither question
+        rows.append(
+            {
+                **{k: r.get(k) for k in TERM_COLUMNS},
+                "comparison": "term" if matched else "paper",
+                "gamma_target": gamma_t,
+                "gamma_baseline": gamma_b,
+                "exploratory": r["family"] in set(exploratory),
+            }
+        )
+    out = pd.DataFrame(rows, columns=list(TERM_COLUMNS))
+    if out.empty:
+        return out
+    out = out.sort_values(
+        ["comparison", "exploratory"], ascending=[False, True], kind="stable"
+    ).drop_duplicates(["env", "target", "baseline"])
+    order = {e: i for i, e in enumerate(dict.fromkeys(sel["env"]))}
+    return out.sort_values(
+        ["env", "comparison"], key=lambda s: s.map(order) if s.name == "env" else s,
+        ascending=[True, False], kind="stable",
+    ).reset_index(drop=True)  # fmt: skip
