@@ -435,6 +435,7 @@ def _lead_lines(figures: Path) -> list[str]:
     by_env: dict[str, tuple[str, pd.DataFrame, dict[str, Any]]] = {}
     done = total = 0
     pooled: list[str] = []
+    drops = []  # the term's rows on the drop, of the complete studies
     for name in dict.fromkeys(Path(ref.results).name for ref in prof.references):
         study = _STUDIES.studies[name]
         claims_path = figures / name / f"{study.own[0]}_claims.csv"
@@ -447,7 +448,11 @@ def _lead_lines(figures: Path) -> list[str]:
         study_prof = load_profile(name)
         plan = study_prof.plan
         claims = read_table(claims_path)
-        rows = cvar_term_rows(claims, cell_discounts(study_prof), plan.exploratory if plan else ())
+        cells, exploratory = cell_discounts(study_prof), plan.exploratory if plan else ()
+        rows = cvar_term_rows(claims, cells, exploratory)
+        if finished >= runs:
+            drop = cvar_term_rows(claims, cells, exploratory, metric="drop")
+            drops.append(drop[drop["comparison"] == "term"])
         state = dict(
             summary, complete=finished >= runs, margin_after=plan and plan.margin_set_after
         )
@@ -490,7 +495,32 @@ def _lead_lines(figures: Path) -> list[str]:
             else "; ".join(_term_cell(r, after) for r in paper) or "not asked"
         )
         lines.append(f"| {_short_env(env)} | {gamma:g} | {term_cell} | {paper_cell} |")
+    robust = _term_robustness_line(pd.concat(drops) if drops else pd.DataFrame(), prof.envs)
+    if robust:
+        lines[len(pooled) + 1 : len(pooled) + 1] = [robust]
     return [*lines, ""]
+
+
+def _term_robustness_line(drops: pd.DataFrame, envs: Iterable[str]) -> str:
+    """What the CVaR term alone does to the drop under each disturbance, over the tasks whose
+    study is complete: how many rows are decided each way after the family's correction, the
+    span of their 90% intervals, and how many are equivalent ("" without such rows)."""
+    if drops.empty or drops["effect_lo90"].isna().all():
+        return ""
+    tasks = [_short_env(e) for e in envs if e in set(drops["env"])]
+    verdicts = drops["verdict_corrected"]
+    smaller, larger = int((verdicts == "holds").sum()), int((verdicts == "does not hold").sum())
+    eq = int((drops["equivalence_corrected"] == "equivalent").sum())
+    n, n_dist = len(drops), drops["disturbance"].nunique()
+    return (
+        f"- **Robustness, the CVaR term alone** ({_names(tasks)}: the drop under each of "
+        f"{n_dist} disturbances, both cells at the same discount; the tasks whose study is "
+        f"complete): a smaller drop in {smaller} and a larger one in {larger} of {n} rows after "
+        "each family's correction; every effect lies within "
+        f"{drops['effect_lo90'].min():+.0%} to {drops['effect_hi90'].max():+.0%} of the "
+        f"undisturbed return (90% intervals), and {eq} of {n} are shown equivalent within "
+        f"±{float(drops['margin'].iloc[0]):.0%}."
+    )
 
 
 TERM_CELL = "cppo-code"  # the authors' CPPO at its per-task settings: whose discount a task has

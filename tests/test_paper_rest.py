@@ -339,6 +339,24 @@ def test_the_findings_open_with_the_five_task_table_each_task_from_its_study(tmp
     assert "(margin set after the study)" in rows["Hopper"][1]  # paper-hopper's plan says so
     (pooled,) = [r for r in lines if r.startswith("- **Where the term acts**")]
     assert "no answer before every run is in (80 of 100 runs)" in pooled
+    # The term's robustness rows: the tasks of complete studies only (Hopper: matched at 0.999).
+    term_pairs = {
+        "Hopper-v5": [("cppo-code", "ppo-gamma0.999"), ("cppo-code-gamma0.99", "ppo")],
+        "Swimmer-v5": [("cppo-code", "ppo-gamma0.999"), ("cppo-code-gamma0.99", "ppo")],
+        **{f"{e}-v5": [("cppo-code", "ppo")] for e in ("Ant", "HalfCheetah", "Walker2d")},
+    }
+
+    def drop_rows(frame):
+        pairs = list(zip(frame["env"], frame["target"], frame["baseline"], strict=True))
+        keep = [(t, b) in term_pairs.get(e, []) for e, t, b in pairs]
+        return frame[(frame["metric"] == "drop") & pd.Series(keep, index=frame.index)]
+
+    hopper_drops = drop_rows(hopper)
+    (robust,) = [r for r in lines if r.startswith("- **Robustness, the CVaR term alone**")]
+    assert robust.startswith("- **Robustness, the CVaR term alone** (Hopper: the drop under")
+    assert f"of {len(hopper_drops)} rows" in robust and len(hopper_drops) == 6
+    lo, hi = hopper_drops["effect_lo90"].min(), hopper_drops["effect_hi90"].max()
+    assert f"within {lo:+.0%} to {hi:+.0%} of the undisturbed return" in robust
 
     summary["finished_runs"] = {"ppo": 50, "cppo-code": 50}  # complete
     rest_summary.write_text(json.dumps(summary))
@@ -360,6 +378,11 @@ def test_the_findings_open_with_the_five_task_table_each_task_from_its_study(tmp
     primary = summary["primary"][0]
     assert pooled.endswith(comparison_in_words(primary))
     assert "(Ant, HalfCheetah, Walker2d pooled" in pooled
+    (robust,) = [r for r in lines if r.startswith("- **Robustness, the CVaR term alone**")]
+    rest_all = pd.read_csv(tmp_path / "paper-rest" / "paper_rest_claims.csv")
+    n = len(hopper_drops) + len(drop_rows(rest_all))
+    assert "(Ant, HalfCheetah, Walker2d, Swimmer, Hopper: the drop" in robust
+    assert f"of {n} rows" in robust and n == 6 + 3 * 6 + 2 * 6
 
     shutil.rmtree(tmp_path / "paper-hopper")
     assert _lead_lines(tmp_path) == []

@@ -38,6 +38,7 @@ from paper_repro.analysis.stats import (
 )
 from paper_repro.analysis.tables import markdown_table
 from paper_repro.disturbances import DISTURBANCES, UNDISTURBED
+from paper_repro.plan import TRAINING_MEASURES
 from paper_repro.studies import load_studies
 
 # The CPPOs whose claims are tested (notebooks/studies.toml [claims]; outside the repository
@@ -1361,7 +1362,7 @@ def claim_figure_cells(claims: pd.DataFrame, section: str) -> pd.DataFrame:
 TERM_TARGET, TERM_BASELINE = "cppo-code", "ppo"  # the algorithms whose cells the table compares
 TERM_MEASURE = "final_ret"
 TERM_COLUMNS = (
-    "env", "comparison", "target", "baseline", "gamma_target", "gamma_baseline", "family",
+    "env", "disturbance", "metric", "comparison", "target", "baseline", "gamma_target", "gamma_baseline", "family",
     "exploratory", "n_target", "n_baseline", "poi", "p_value", "effect", "effect_lo90",
     "effect_hi90", "margin", "verdict_corrected", "equivalence_corrected",
 )  # fmt: skip
@@ -1371,9 +1372,11 @@ def cvar_term_rows(
     claims: pd.DataFrame,
     cells: Mapping[tuple[str, str], tuple[str, float]],
     exploratory: Sequence[str] = (),
+    metric: str = TERM_MEASURE,
 ) -> pd.DataFrame:
-    """Per task, the final-return rows of a study's claims table that say what the authors' CVaR
-    term does: ``comparison`` "term" for a cell of :data:`TERM_TARGET` against one of
+    """Per task, the rows of a study's claims table on ``metric`` (the final return by default;
+    for a measure under disturbance, its rows under every disturbance) that say what the
+    authors' CVaR term does: ``comparison`` "term" for a cell of :data:`TERM_TARGET` against one of
     :data:`TERM_BASELINE` at the same discount (only the CVaR term differs), "paper" for
     ``cppo-code`` against ``ppo`` as the paper compares them (each at its task's discount; on a
     task where the two discounts match the row is both, and is given once, as "term").
@@ -1383,15 +1386,17 @@ def cvar_term_rows(
             pooled ``env == "all"`` rows are left out).
         cells: ``(env, cell) -> (algorithm, gamma)`` for every cell of the study on each task.
         exploratory: the families added after the study; their rows are marked.
+        metric: the measure (a column value of ``claims["metric"]``).
 
     Returns:
-        :data:`TERM_COLUMNS`, one row per (task, comparison pair), "term" rows first on each task,
-        a registered family's row before an exploratory one's when a pair is asked twice.
+        :data:`TERM_COLUMNS`, one row per (task, disturbance, comparison pair), "term" rows
+        first on each task, a registered family's row before an exploratory one's when a pair
+        is asked twice.
     """
     rows = []
     sel = claims[
-        (claims["metric"] == TERM_MEASURE)
-        & (claims["disturbance"] == UNDISTURBED)
+        (claims["metric"] == metric)
+        & ((claims["disturbance"] == UNDISTURBED) == (metric in TRAINING_MEASURES))
         & (claims["env"] != "all")
     ]
     for r in sel.to_dict("records"):
@@ -1418,7 +1423,7 @@ def cvar_term_rows(
         return out
     out = out.sort_values(
         ["comparison", "exploratory"], ascending=[False, True], kind="stable"
-    ).drop_duplicates(["env", "target", "baseline"])
+    ).drop_duplicates(["env", "disturbance", "target", "baseline"])
     order = {e: i for i, e in enumerate(dict.fromkeys(sel["env"]))}
     return out.sort_values(
         ["env", "comparison"], key=lambda s: s.map(order) if s.name == "env" else s,
