@@ -733,6 +733,86 @@ def _exploratory_line(claims: pd.DataFrame) -> list[str]:
     ]
 
 
+# -- the README's headline figures: the lead study's once it is complete, lite's until then ---------
+HEADLINE_START = "<!-- headline:start -->"
+HEADLINE_END = "<!-- headline:end -->"
+LITE_HEADLINE = "docs/results.md#lites-headline-figures"  # where lite's go once they leave
+# (file under figures/, its alt text, the sentence above it)
+LITE_FIGURES = (
+    ("claims_return.png", "The return claims: P(better) per task for cppo, cppo-tuned and "
+     "cppo-code", "The paper's claims on the lite grid, task by task and pooled: P(target "
+     "better than baseline) with its 95% interval and the verdict (robustness and low-VFR "
+     "claims in [`claims_robustness.png`](figures/claims_robustness.png) and "
+     "[`claims_low_vfr.png`](figures/claims_low_vfr.png)):"),
+    ("fig1_training_curves.png", "Training curves of every algorithm on the five tasks",
+     "Training return against steps, mean ± std over seeds (the paper's Fig. 1; lite, 1M steps "
+     "x 5 seeds):"),
+    ("ablation_discount.png", "The discount ablation on Hopper and Swimmer", "The discount "
+     "ablation: `ppo` and `cppo-code`, each at gamma 0.99 and 0.999, on Hopper and Swimmer:"),
+)  # fmt: skip
+BUDGET_FIGURES = (
+    ("paper_budget.png", "Table 1 at the paper's budget: every run beside the paper's number",
+     "Table 1 at the paper's budget (3M steps x 10 seeds, five tasks): every run's best-policy "
+     "and final return beside the paper's mean ± std and lite's runs (the table: "
+     "[`table1_best_returns.md`](figures/{profile}/table1_best_returns.md)):"),
+    ("fig1_training_curves.png", "Training curves of PPO and CPPO on the five tasks at 3M steps",
+     "Training return against steps, mean ± std over the 10 seeds (the paper's Fig. 1):"),
+    ("fig2_mass.png", "Return against the mass scale on the five tasks at 3M steps", "Return "
+     "when the masses change (the paper's Fig. 2; noise and FGSM in "
+     "[`fig3_observation_noise.png`](figures/{profile}/fig3_observation_noise.png) and "
+     "[`fig4_fgsm.png`](figures/{profile}/fig4_fgsm.png)):"),
+)  # fmt: skip
+
+
+def lead_complete(figures: Path) -> bool:
+    """Whether every study the lead study reads has all its runs in ``figures`` (False without
+    a lead or without a read study's summary)."""
+    lead = _STUDIES.lead
+    if lead is None:
+        return False
+    for ref in _profile(lead.profile).references:
+        name = Path(ref.results).name
+        path = figures / name / _STUDIES.studies[name].summary
+        if not path.is_file():
+            return False
+        finished = sum(json.loads(path.read_text()).get("finished_runs", {}).values())
+        if finished < study_runs(name):
+            return False
+    return True
+
+
+def _figure_lines(figures: Path, prefix: str, items: tuple, **fmt: str) -> list[str]:
+    lines = []
+    for name, alt, text in items:
+        _read(figures / prefix, name)  # FileNotFoundError names a missing figure
+        path = f"figures/{prefix}{name}" if prefix else f"figures/{name}"
+        lines += [text.format(**fmt), "", f"![{alt}]({path})", ""]
+    return lines
+
+
+def headline_block(figures_dir: str | os.PathLike) -> str:
+    """The README's headline figures: the lead study's (the paper's budget on all five tasks)
+    once every study it reads is complete, with a link to lite's in docs; lite's until then,
+    saying when they give way. Raises FileNotFoundError for a missing figure."""
+    figures = Path(figures_dir)
+    lead = _STUDIES.lead
+    if lead is not None and lead_complete(figures):
+        lines = _figure_lines(figures, f"{lead.profile}/", BUDGET_FIGURES, profile=lead.profile)
+        lines.append(
+            "Lite's headline figures (1M steps x 5 seeds, all eight algorithms, the paper's "
+            f"claims one by one) are in [docs/results.md]({LITE_HEADLINE})."
+        )
+        return "\n".join(lines)
+    lines = _figure_lines(figures, "", LITE_FIGURES)
+    if lead is not None:
+        lines.append(
+            f"Once the studies at the paper's budget are complete, its figures "
+            f"(`figures/{lead.profile}/`) take this place and these move to "
+            f"[docs/results.md]({LITE_HEADLINE})."
+        )
+    return "\n".join(lines).rstrip("\n")
+
+
 def readme_findings(text: str) -> str | None:
     """The text between the README's markers (None if it has none)."""
     if START not in text or END not in text:
@@ -741,7 +821,8 @@ def readme_findings(text: str) -> str | None:
 
 
 def update_readme(readme: str | os.PathLike, figures_dir: str | os.PathLike) -> bool:
-    """Rewrite the findings block of ``readme`` from ``figures_dir``; True if it changed.
+    """Rewrite the findings block of ``readme`` from ``figures_dir``, and its headline figures
+    where it has their markers (:data:`HEADLINE_START`, :data:`HEADLINE_END`); True if it changed.
 
     A README whose block is already current is not touched (not even its modification time).
     Raises ValueError if the README lacks the markers, FileNotFoundError if an input is missing.
@@ -755,6 +836,10 @@ def update_readme(readme: str | os.PathLike, figures_dir: str | os.PathLike) -> 
     before, rest = text.split(START, 1)
     after = rest.split(END, 1)[1]
     new = f"{before}{START}\n{findings_block(figures_dir)}\n{END}{after}"
+    if HEADLINE_START in new and HEADLINE_END in new:  # the headline figures, where marked
+        before, rest = new.split(HEADLINE_START, 1)
+        after = rest.split(HEADLINE_END, 1)[1]
+        new = f"{before}{HEADLINE_START}\n{headline_block(figures_dir)}\n{HEADLINE_END}{after}"
     if new == text:
         return False
     write_text_atomic(path, new)

@@ -455,3 +455,58 @@ def test_the_findings_name_each_other_pre_registered_study_running_or_with_its_p
     )
     (done,) = _other_study_lines(tmp_path)
     assert done.endswith(f"{first.question} Yes: A{evidence}.") and "P." not in done
+
+
+def test_the_readmes_headline_figures_are_lites_until_the_paper_budget_studies_are_complete(
+    tmp_path,
+):
+    """The README shows the generated headline block; with a read study still running it is
+    lite's (and says when they give way), once every read study is complete it is the paper's
+    budget set, with lite's a link away in docs/results.md (which has them, under that anchor)."""
+
+    from paper_repro.frontdoor import (
+        BUDGET_FIGURES,
+        HEADLINE_END,
+        HEADLINE_START,
+        LITE_FIGURES,
+        LITE_HEADLINE,
+        headline_block,
+        study_runs,
+    )
+
+    text = README.read_text()
+    shipped = text.split(HEADLINE_START, 1)[1].split(HEADLINE_END, 1)[0].strip("\n")
+    assert shipped == headline_block(REPO / "figures"), "run paper_repro.frontdoor.update_readme"
+    results_md = (REPO / "docs" / "results.md").read_text()
+    assert "### Lite's headline figures" in results_md and LITE_HEADLINE.endswith(
+        "#lites-headline-figures"
+    )
+    for name, _, _ in LITE_FIGURES:
+        assert f"](../figures/{name})" in results_md
+
+    figures = tmp_path / "figures"
+    for name, _, _ in LITE_FIGURES:
+        (figures / name).parent.mkdir(parents=True, exist_ok=True)
+        (figures / name).write_bytes(b"png")
+    (figures / "paper-budget").mkdir()
+    for name, _, _ in BUDGET_FIGURES:
+        (figures / "paper-budget" / name).write_bytes(b"png")
+    summaries = {}
+    for study, own in (("paper-rest", "paper_rest"), ("paper-hopper", "paper_hopper")):
+        (figures / study).mkdir()
+        summaries[study] = figures / study / f"{own}_summary.json"
+        summaries[study].write_text(json.dumps({"finished_runs": {"a": study_runs(study)}}))
+    summaries["paper-rest"].write_text(json.dumps({"finished_runs": {"a": 99}}))  # one to go
+    running = headline_block(figures)
+    assert "![The return claims" in running and "figures/paper-budget/" in running
+    assert "](figures/paper-budget/" not in running  # named as what comes, not shown
+    summaries["paper-rest"].write_text(json.dumps({"finished_runs": {"a": 60, "b": 40}}))
+    done = headline_block(figures)
+    images = [line for line in done.splitlines() if line.startswith("![")]
+    assert [i.split("](")[1] for i in images] == [
+        f"figures/paper-budget/{name})" for name, _, _ in BUDGET_FIGURES
+    ]
+    assert f"]({LITE_HEADLINE})" in done and "claims_return.png" not in done
+    (figures / "paper-budget" / "fig2_mass.png").unlink()
+    with pytest.raises(FileNotFoundError, match="fig2_mass.png"):
+        headline_block(figures)
