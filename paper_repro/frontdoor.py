@@ -37,7 +37,13 @@ from typing import Any
 
 import pandas as pd
 
-from paper_repro.analysis.claims import comparison_in_words
+from paper_repro.analysis.claims import (
+    TERM_BASELINE,
+    TERM_TARGET,
+    cell_discounts,
+    comparison_in_words,
+    cvar_term_rows,
+)
 from paper_repro.io import read_table, write_text_atomic
 from paper_repro.studies import load_studies
 
@@ -51,24 +57,34 @@ STUDY_FIGURES = _FRONT_STUDY.profile if _FRONT_STUDY else ""  # figures/<profile
 STUDY_SUMMARY = _FRONT_STUDY.summary if _FRONT_STUDY else "(no front-door study)"
 
 
-def study_runs(profile: str = STUDY_FIGURES) -> int:
-    """The runs of the study's profile (``profiles/<profile>.toml``: cells x envs x seeds)."""
-    from paper_repro.profiles import load_profile
-
-    return len(load_profile(profile).jobs())
-
-
 def _profile(profile: str) -> Any:
+    """``profiles/<profile>.toml``, loaded (imported here: the profiles import the algorithms)."""
     from paper_repro.profiles import load_profile
 
     return load_profile(profile)
 
 
+def study_runs(profile: str = STUDY_FIGURES) -> int:
+    """The runs of the study's profile (``profiles/<profile>.toml``: cells x envs x seeds)."""
+    return len(_profile(profile).jobs())
+
+
+def _finished(summary: Mapping[str, Any]) -> int:
+    """The runs a study's summary counts as trained and evaluated."""
+    return sum(summary.get("finished_runs", {}).values())
+
+
+def _lead_studies() -> list[str]:
+    """The studies whose runs the lead study reads (its profile's ``[[reference]]`` folders), in
+    its order; none without a lead."""
+    lead = _STUDIES.lead
+    refs = _profile(lead.profile).references if lead else ()
+    return list(dict.fromkeys(Path(ref.results).name for ref in refs))
+
+
 def study_design(profile: str) -> str:
     """A profile's design in words: ``"Hopper, 10 seeds x 3M steps"``."""
-    from paper_repro.profiles import load_profile
-
-    prof = load_profile(profile)
+    prof = _profile(profile)
     envs = ", ".join(_short_env(e) for e in prof.envs)
     return f"{envs}, {len(prof.seeds)} seeds x {prof.total_steps / 1e6:g}M steps"
 
@@ -428,24 +444,21 @@ def _lead_lines(figures: Path) -> list[str]:
     lead = _STUDIES.lead
     if lead is None:
         return []
-    from paper_repro.analysis.claims import cell_discounts, cvar_term_rows
-    from paper_repro.profiles import load_profile
-
-    prof = load_profile(lead.profile)
-    by_env: dict[str, tuple[str, pd.DataFrame, dict[str, Any]]] = {}
+    prof = _profile(lead.profile)
+    by_env: dict[str, tuple[Any, pd.DataFrame, dict[str, Any]]] = {}  # env -> its study's
     done = total = 0
     pooled: list[str] = []
     drops = []  # the term's rows on the drop, of the complete studies
-    for name in dict.fromkeys(Path(ref.results).name for ref in prof.references):
+    for name in _lead_studies():
         study = _STUDIES.studies[name]
         claims_path = figures / name / f"{study.own[0]}_claims.csv"
         summary_path = figures / name / study.summary
         if not (claims_path.is_file() and summary_path.is_file()):
             return []
         summary = json.loads(summary_path.read_text())
-        finished, runs = sum(summary.get("finished_runs", {}).values()), study_runs(name)
+        finished, runs = _finished(summary), study_runs(name)
         done, total = done + finished, total + runs
-        study_prof = load_profile(name)
+        study_prof = _profile(name)
         plan = study_prof.plan
         claims = read_table(claims_path)
         cells, exploratory = cell_discounts(study_prof), plan.exploratory if plan else ()
@@ -457,12 +470,11 @@ def _lead_lines(figures: Path) -> list[str]:
             summary, complete=finished >= runs, margin_after=plan and plan.margin_set_after
         )
         for env in study_prof.envs:
-            by_env[env] = (name, rows[rows["env"] == env], state)
+            by_env[env] = (study_prof, rows[rows["env"] == env], state)
         primary = (summary.get("primary") or [{}])[0]
         if primary.get("env", "all") == "all" and len(study_prof.envs) > 1:
             pooled.append(_pooled_line(name, study_prof, summary, finished >= runs))
-    link = " and ".join(f"[`{n}`](profiles/{n}.toml)" for n in dict.fromkeys(
-        n for n, _, _ in by_env.values()))  # fmt: skip
+    link = " and ".join(f"[`{n}`](profiles/{n}.toml)" for n in _lead_studies())
     lines = [
         f"**{lead.title}** ({study_design(lead.profile)}; {done} of {total} runs of the "
         f"pre-registered {link}; [evidence]({lead.evidence})). The question: {lead.question}",
@@ -477,18 +489,18 @@ def _lead_lines(figures: Path) -> list[str]:
     for env in prof.envs:
         if env not in by_env:
             continue
-        name, rows, state = by_env[env]
-        gamma = _profile(name).run_config(TERM_CELL, env).gamma
+        study_prof, rows, state = by_env[env]
+        gamma = study_prof.run_config(TERM_TARGET, env).gamma  # the task's CPPO discount
         if not state["complete"]:
             seeds = (state.get("complete_seeds") or {}).get(env, state.get("analysed_seeds", []))
-            running = f"running: {len(seeds)} of {len(_profile(name).seeds)} seeds"
+            running = f"running: {len(seeds)} of {len(study_prof.seeds)} seeds"
             lines.append(f"| {_short_env(env)} | {gamma:g} | {running} | {running} |")
             continue
         after = bool(state["margin_after"])
         term = rows[rows["comparison"] == "term"].to_dict("records")
         paper = rows[rows["comparison"] == "paper"].to_dict("records")
         term_cell = "; ".join(_term_cell(r, after, len(term) > 1) for r in term) or "not asked"
-        same = any((r["target"], r["baseline"]) == (TERM_CELL, "ppo") for r in term)
+        same = any((r["target"], r["baseline"]) == (TERM_TARGET, TERM_BASELINE) for r in term)
         paper_cell = (
             "the same comparison"
             if same
@@ -523,9 +535,6 @@ def _term_robustness_line(drops: pd.DataFrame, envs: Iterable[str]) -> str:
     )
 
 
-TERM_CELL = "cppo-code"  # the authors' CPPO at its per-task settings: whose discount a task has
-
-
 def _term_cell(row: Mapping[str, Any], margin_after: bool = False, named: bool = False) -> str:
     """One comparison of the lead table: "+2.5% [-2.2%, +8.3%], undecided; equivalent" (an
     equivalence on a margin set after the study says so), with its cells and discount first
@@ -555,7 +564,7 @@ def _pooled_line(name: str, prof: Any, summary: Mapping[str, Any], complete: boo
     primary = (summary.get("primary") or [{}])[0]
     effect = primary.get("effect")
     if not complete or effect is None or not math.isfinite(float(effect)):
-        done = sum(summary.get("finished_runs", {}).values())
+        done = _finished(summary)
         return f"{head}: no answer before every run is in ({done} of {study_runs(name)} runs)."
     return f"{head}: {comparison_in_words(primary)}"
 
@@ -574,7 +583,7 @@ def _study_lines(figures: Path) -> list[str]:
     if not path.is_file():
         return []
     summary = json.loads(path.read_text())
-    done = sum(summary.get("finished_runs", {}).values())
+    done = _finished(summary)
     front = _FRONT_STUDY
     lines = [
         f"**{front.title}** ({study_design(front.profile)}, {done} of {study_runs()} runs, "
@@ -600,14 +609,13 @@ def _other_study_lines(figures: Path) -> list[str]:
     a ``question``): the ones still running with their runs so far, each complete one with its
     primary in its notebook's words (``<own>_summary.json``'s ``primary_sentence``)."""
     running, done = [], []
-    lead = _STUDIES.lead
-    read = {Path(r.results).name for r in _profile(lead.profile).references} if lead else set()
+    read = set(_lead_studies())
     for s in _STUDIES.studies.values():
         if not s.question or s.front_door or s.lead or s.profile in read:
             continue  # the lead's studies are in its lines
         path = figures / s.profile / s.summary
         summary = json.loads(path.read_text()) if path.is_file() else {}
-        finished, total = sum(summary.get("finished_runs", {}).values()), study_runs(s.profile)
+        finished, total = _finished(summary), study_runs(s.profile)
         link = f"[`{s.profile}`](profiles/{s.profile}.toml)"
         if finished < total or not summary.get("primary_sentence"):
             running.append(f"{link}: {s.question} {finished} of {total} runs")
@@ -767,26 +775,21 @@ BUDGET_FIGURES = (
 def lead_complete(figures: Path) -> bool:
     """Whether every study the lead study reads has all its runs in ``figures`` (False without
     a lead or without a read study's summary)."""
-    lead = _STUDIES.lead
-    if lead is None:
-        return False
-    for ref in _profile(lead.profile).references:
-        name = Path(ref.results).name
-        path = figures / name / _STUDIES.studies[name].summary
-        if not path.is_file():
-            return False
-        finished = sum(json.loads(path.read_text()).get("finished_runs", {}).values())
-        if finished < study_runs(name):
-            return False
-    return True
+    names = _lead_studies()
+    paths = {n: figures / n / _STUDIES.studies[n].summary for n in names}
+    return bool(names) and all(
+        p.is_file() and _finished(json.loads(p.read_text())) >= study_runs(n)
+        for n, p in paths.items()
+    )
 
 
 def _figure_lines(figures: Path, prefix: str, items: tuple, **fmt: str) -> list[str]:
+    """Each (file, alt text, sentence) of ``items`` under ``figures/<prefix>`` as the sentence
+    (formatted with ``fmt``) and the image; FileNotFoundError names a missing figure."""
     lines = []
     for name, alt, text in items:
         _read(figures / prefix, name)  # FileNotFoundError names a missing figure
-        path = f"figures/{prefix}{name}" if prefix else f"figures/{name}"
-        lines += [text.format(**fmt), "", f"![{alt}]({path})", ""]
+        lines += [text.format(**fmt), "", f"![{alt}](figures/{prefix}{name})", ""]
     return lines
 
 
@@ -907,7 +910,7 @@ def study_block(figures_dir: str | os.PathLike, profile: str = STUDY_FIGURES) ->
 
 def _study_status(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> str:
     """How much of the study's grid is done, and how to read its verdicts so far."""
-    done, total = sum(summary.get("finished_runs", {}).values()), study_runs(profile)
+    done, total = _finished(summary), study_runs(profile)
     status = (
         f"**Status: {done} of {total} runs trained and evaluated** ({summary.get('caption', '')})."
     )
@@ -944,9 +947,7 @@ def _study_status(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> str:
 
 def _cells_of(profile: str) -> list[str]:
     """The cells (algorithms and variants) of ``profile``."""
-    from paper_repro.profiles import load_profile
-
-    return list(load_profile(profile).algos)
+    return list(_profile(profile).algos)
 
 
 def _study_families(summary: dict[str, Any]) -> list[str]:
@@ -978,9 +979,7 @@ def _study_vs_lite(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> lis
     vs, vs_rows = summary.get("vs_lite", {}), summary.get("vs_lite_rows", {})
     if not vs:
         return []
-    from paper_repro.profiles import load_profile
-
-    envs = load_profile(profile).envs
+    envs = _profile(profile).envs
     whose = f"Lite's {_short_env(envs[0])} verdicts" if len(envs) == 1 else "Lite's verdicts"
     lines = [
         f"- {whose} at this budget (the rows of the study that lite also asked"

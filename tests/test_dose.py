@@ -220,7 +220,7 @@ def test_the_pilot_table_measures_each_runs_dose(tiny_pilot):
 def test_the_pilot_notebook_picks_its_doses_and_writes_its_figure(tiny_pilot, tmp_path):
     import shutil
 
-    from paper_repro.notebooks import run_notebook
+    from study_notebooks import run_for_summary
 
     figures = tmp_path / "figures"
     # Three settings for three targets (two cannot fill them: pick_doses' own test): a copy of
@@ -228,12 +228,7 @@ def test_the_pilot_notebook_picks_its_doses_and_writes_its_figure(tiny_pilot, tm
     pilot = tmp_path / "pilot"
     shutil.copytree(tiny_pilot, pilot)
     shutil.copytree(pilot / "runs" / "high", pilot / "runs" / "high2")
-    run_notebook(
-        NOTEBOOK_DIR / "dose_pilot.ipynb",
-        {"figures_dir": str(figures), "quick": True, "pilot_results_dir": str(pilot)},
-        out_dir=tmp_path / "build",
-    )
-    summary = json.loads((figures / "dose_pilot_summary.json").read_text())
+    summary = run_for_summary("dose_pilot", tmp_path, pilot_results_dir=str(pilot))
     assert [p["target"] for p in summary["picked"]] == [0.02, 0.10, 0.30]
     assert len({p["algo"] for p in summary["picked"]}) == 3
     for ext in ("png", "pdf", "csv", "md"):
@@ -291,9 +286,8 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
     notebook computes the profile's plan and its primary trend holds, with the effect of the
     highest level against the zero level; the figure and tables are written."""
     import test_analysis as TA
+    from study_notebooks import run_for_summary
     from test_sweep import toml_dumps
-
-    from paper_repro.notebooks import run_notebook
 
     monkeypatch.setitem(TA.GRIDS, "mass-authors", [0.5, 1.0, 2.0])
     for rank, label in enumerate(DOSE_LEVELS):
@@ -337,13 +331,9 @@ def test_the_dose_notebook_runs_the_profiles_plan_and_finds_a_built_in_trend(tmp
     profile = tmp_path / "tiny-dose.toml"
     profile.write_text(toml_dumps(plan))
     figures = tmp_path / "figures"
-    run_notebook(
-        NOTEBOOK_DIR / "dose_hopper.ipynb",
-        {"figures_dir": str(figures), "quick": True, "profile": str(profile),
-         "results_dir": str(results)},
-        out_dir=tmp_path / "build",
-    )  # fmt: skip
-    summary = json.loads((figures / "dose_hopper_summary.json").read_text())
+    summary = run_for_summary(
+        "dose_hopper", tmp_path, profile=str(profile), results_dir=str(results)
+    )
     (primary,) = summary["primary"]
     assert primary["verdict"] == "holds" and primary["rho"] < 0, primary  # the drop falls with dose
     assert primary["effect"] < 0 and primary["target"] == "cppo-code-dose30"

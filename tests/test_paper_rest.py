@@ -7,6 +7,7 @@ import json
 import pandas as pd
 import pytest
 import test_analysis as TA
+from study_notebooks import run_for_summary
 from test_sweep import toml_dumps
 
 from paper_repro.notebooks import NOTEBOOKS, run_notebook
@@ -57,13 +58,9 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     figures = tmp_path / "figures"
 
     def run_paper_rest() -> dict:
-        run_notebook(
-            NOTEBOOKS / "paper_rest.ipynb",
-            {"figures_dir": str(figures), "quick": True, "profile": str(profile),
-             "results_dir": str(results)},
-            out_dir=tmp_path / "build",
-        )  # fmt: skip
-        return json.loads((figures / "paper_rest_summary.json").read_text())
+        return run_for_summary(
+            "paper_rest", tmp_path, profile=str(profile), results_dir=str(results)
+        )
 
     summary = run_paper_rest()
     # Walker2d's seed 6 has only its ppo run (unfinished): seed 6 waits on that task alone.
