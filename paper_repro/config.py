@@ -275,6 +275,10 @@ def config_from_dict(d: dict[str, Any]) -> BaseConfig:
     return cfg
 
 
+# Config fields a run may differ in from its resume or its profile: bookkeeping, not numbers.
+RESUMABLE_DIFFERENCES = frozenset({"checkpoint_every"})
+
+
 def config_differences(
     stored: dict[str, Any], cfg: BaseConfig, ignore: Collection[str] = ()
 ) -> list[str]:

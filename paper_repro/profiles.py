@@ -211,6 +211,12 @@ class Job:
             root = Path(os.path.normpath(Path(results) / self.reference))
         return root / RUNS / self.label / _safe_name(self.env_id) / f"seed{self.seed}"
 
+    def config(self) -> BaseConfig:
+        """The config this job trains with: its overrides over its algorithm's defaults, at its
+        env, seed and budget (what the sweep hands to training)."""
+        values = {**self.overrides, "env_id": self.env_id, "seed": self.seed}
+        return make_config(self.algo, {**values, "total_steps": self.total_steps})
+
 
 @dataclass(frozen=True)
 class Profile:

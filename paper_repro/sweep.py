@@ -52,6 +52,12 @@ from pathlib import Path
 from typing import Any
 
 from paper_repro import runfolder
+from paper_repro.config import (
+    RESUMABLE_DIFFERENCES,
+    config_differences,
+    config_to_dict,
+    current_names,
+)
 from paper_repro.io import (
     CorruptFile,
     exclusive_lock,
@@ -406,6 +412,41 @@ def _check_reference(entry: dict[str, Any], job: Job, run_dir: Path, prof: Profi
             )
     if problem:
         entry["state"], entry["error"] = "failed", problem
+
+
+def _check_own_config(entry: dict[str, Any], job: Job, run_dir: Path) -> bool:
+    """Fail a finished run of the profile's own whose config is not its job's (it is left on
+    disk, neither evaluated nor trained over); whether it failed."""
+    if entry["state"] not in ("trained", "evaluated"):
+        return False  # an unfinished run resumes only with its own config (train refuses)
+    problem = config_drift(job, run_dir, f"run {entry['run_dir']}")
+    if problem:
+        entry["state"], entry["error"] = "failed", problem
+    return problem is not None
+
+
+def config_drift(job: Job, run_dir: Path, where: str) -> str | None:
+    """Why the run in ``run_dir`` (named ``where`` in the message) is not the run ``job``
+    trains: its ``config.json`` differs from :meth:`Job.config` beyond bookkeeping fields. None
+    when it is that run. A finished run of a profile's own counts as its job's only then: a
+    profile edited after its runs must not be credited with runs trained under its old
+    settings. (A referenced run is its own study's: that study's sweep checks it.)"""
+    try:
+        stored = current_names(read_json(run_dir / runfolder.CONFIG))
+    except (OSError, ValueError):
+        return None  # a damaged file is named by the check of finished runs (_damaged_run)
+    cfg = job.config()
+    fields = config_differences(stored, cfg, ignore=RESUMABLE_DIFFERENCES)
+    if not fields:
+        return None
+    new = config_to_dict(cfg)
+    shown = "; ".join(f"{k}: {stored.get(k)!r} in the run, {new.get(k)!r} now" for k in fields[:6])
+    more = f"; and {len(fields) - 6} more" if len(fields) > 6 else ""
+    return (
+        f"{where} was trained with another config than the profile now gives {job.key} "
+        f"({shown}{more}). Restore the profile's settings, or move the run folder away to "
+        "train it again"
+    )
 
 
 def _incomplete_reason(entry: dict[str, Any], job: Job, results: Path) -> str:
@@ -834,6 +875,8 @@ def sweep_plan(
         entry["on_disk"] = entry["state"]
         if j.reference:
             _check_reference(entry, j, run_dir, prof)
+        elif _check_own_config(entry, j, run_dir):
+            pass
         elif recorded.get(j.key, {}).get("state") == "failed" and entry["state"] != "evaluated":
             entry["state"], entry["error"] = "failed", recorded[j.key].get("error")
         plan.append(entry)
@@ -1001,6 +1044,8 @@ class _Sweep:
             if j.reference:
                 _check_reference(e, j, run_dir, self.prof)
                 continue
+            if _check_own_config(e, j, run_dir):
+                self.say(f"FAILED check {j.key}: {e['error']}")
             before = {**logged.get(j.key, {}), **earlier.get(j.key, {})}
             for k in _KEPT_TIMINGS.get(e["state"], ()):
                 if k in before:

@@ -24,7 +24,12 @@ from paper_repro import runfolder
 from paper_repro.algos import ALGORITHMS
 from paper_repro.algos.base import Algorithm
 from paper_repro.algos.configs import BaseConfig
-from paper_repro.config import config_differences, config_to_dict, make_config
+from paper_repro.config import (
+    RESUMABLE_DIFFERENCES,
+    config_differences,
+    config_to_dict,
+    make_config,
+)
 from paper_repro.envs import EnvBatch
 from paper_repro.fastenv import make_env_batch
 from paper_repro.io import (
@@ -36,9 +41,6 @@ from paper_repro.io import (
 )
 from paper_repro.risk import return_summary
 from paper_repro.rollout import collect_rollouts
-
-# Config fields that may differ between a run and its resume (bookkeeping only).
-RESUMABLE_DIFFERENCES = {"checkpoint_every"}
 
 
 class TrainingDiverged(RuntimeError):

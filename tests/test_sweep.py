@@ -23,7 +23,7 @@ from paper_repro.profiles import (
     parse_profile,
 )
 from paper_repro.runfolder import comparable_progress, read_progress
-from paper_repro.sweep import stages_run, sweep, sweep_log
+from paper_repro.sweep import config_drift, stages_run, sweep, sweep_log, sweep_plan
 
 KILL_FLAG_VAR = "PAPER_REPRO_TEST_KILL_FLAG"
 
@@ -182,6 +182,22 @@ def test_shipped_profiles_load_and_say_what_the_brief_says():
             len(next(e for e in paper.evaluations if e.disturbance == d).levels_for("Ant-v5"))
             == 100
         )
+
+
+def test_every_shipped_run_is_the_run_its_profile_trains_today():
+    """The profiles of main give each finished run in results/ the config it was trained with
+    (clocks and bookkeeping aside): a study whose runs came from a frozen checkout, or a
+    profile edited since, still describes those runs (the sweep fails any that it does not)."""
+    root = Path(__file__).resolve().parent.parent / "results"
+    checked = {}
+    for name in available_profiles():
+        prof = load_profile(name)
+        finished = [j for j in prof.jobs() if (j.run_dir(root / name) / "done.json").exists()]
+        for job in finished:
+            where = f"{name}: {job.key}"
+            assert config_drift(job, job.run_dir(root / name), where) is None, where
+        checked[name] = len(finished)
+    assert checked["lite"] == 200 and checked["paper-hopper"] == 60 and checked["paper-rest"] >= 22
 
 
 def test_paper_hopper_profile_is_the_pre_registered_study():
@@ -396,6 +412,44 @@ def test_smoke_profile_end_to_end_local_then_everything_is_skipped(tmp_path):
     (tmp_path / "manifest.json").unlink()
     assert sweep("smoke", results=tmp_path, progress=False).ok
     assert manifest(tmp_path)["jobs"] == m["jobs"]
+
+
+def test_a_finished_run_counts_only_for_the_config_it_was_trained_with(tmp_path):
+    """A profile edited after its runs finished is not credited with them: the run fails,
+    naming each field that differs, and is left as it is (neither trained over nor evaluated
+    again). A bookkeeping field (checkpoint_every) is no difference, and restoring the profile
+    restores the run."""
+    key = "ppo/Hopper-v5/seed0"
+    prof = tiny_profile(algos=["ppo"])
+    path = write_profile(tmp_path, prof)
+    results = tmp_path / "tiny"
+    assert sweep(path, results=results, progress=False).ok
+    before = mtimes(results)
+
+    prof["overrides"]["checkpoint_every"] = 2
+    write_profile(tmp_path, prof)
+    assert sweep(path, results=results, progress=False).ran == {key: []}
+
+    prof["overrides"]["gamma"] = 0.95
+    prof["overrides"]["hidden"] = [8, 8]
+    write_profile(tmp_path, prof)
+    (entry,) = sweep_plan(path, results=results)[1]
+    assert (entry["state"], entry["on_disk"]) == ("failed", "evaluated")
+    assert "run runs/ppo/Hopper-v5/seed0 was trained with another config" in entry["error"]
+    assert "gamma: 0.99 in the run, 0.95 now; hidden: [16] in the run, [8, 8] now" in entry["error"]
+    assert str(tmp_path) not in entry["error"]  # the manifest is tracked: no absolute path
+    said: list[str] = []
+    out = sweep(path, results=results, progress=False, log=said.append)
+    assert out.failed == [key] and out.ran == {key: []}
+    assert manifest(results)["jobs"][0]["error"] == entry["error"]
+    assert f"FAILED check {key}: {entry['error']}" in said
+    assert mtimes(results) == before
+
+    del prof["overrides"]["gamma"]
+    prof["overrides"]["hidden"] = [16]
+    write_profile(tmp_path, prof)
+    again = sweep(path, results=results, progress=False)
+    assert again.ok and again.ran == {key: []} and mtimes(results) == before
 
 
 def test_a_changed_evaluation_redoes_only_the_tables_that_changed(tmp_path, monkeypatch):
