@@ -1858,3 +1858,32 @@ def test_lagrangian_runs_sorts_variants_by_their_base_algorithm():
     )  # fmt: skip
     assert T.lagrangian_runs(runs) == (["cppo", "cppo-tuned"], ["cppo-code", "cppo-code-bug"])
     assert T.lagrangian_runs(runs.iloc[0:0]) == ([], [])
+
+
+def test_the_share_over_training_figure_draws_each_tasks_cells_and_says_when_there_are_none():
+    import matplotlib.pyplot as plt
+
+    from paper_repro.plotting import algo_color, algo_label, share_over_training_figure
+
+    steps = [4000, 8000, 12000]
+    curve = pd.DataFrame(
+        [
+            {"algo": a, "env_id": e, "total_steps": t, "median": m, "lo": m / 2, "hi": 2 * m, "n": 3}
+            for e, cells in {"Ant-v5": ["cppo-code"], "Swimmer-v5": ["cppo-code", "cppo-code-gamma0.99"]}.items()
+            for a in cells
+            for t, m in zip(steps, [0.2, 0.01, 0.0005], strict=True)
+        ]
+    )  # fmt: skip
+    fig = share_over_training_figure(curve, "a title")
+    axes = [ax for ax in fig.axes if ax.get_title()]
+    assert [ax.get_title() for ax in axes] == ["Ant-v5", "Swimmer-v5"]
+    for ax, cells in zip(axes, [["cppo-code"], ["cppo-code", "cppo-code-gamma0.99"]], strict=True):
+        assert [ln.get_label() for ln in ax.get_lines()] == [algo_label(c) for c in cells]
+        assert [ln.get_color() for ln in ax.get_lines()] == [algo_color(c) for c in cells]
+        assert list(ax.get_lines()[0].get_ydata()) == [0.2, 0.01, 0.0005]
+        assert ax.get_yscale() == "symlog" and len(ax.collections) == len(cells)  # the bands
+    assert fig.legends and len(fig.legends[0].get_texts()) == 2  # each cell once, under the panels
+    plt.close(fig)
+    empty = share_over_training_figure(curve.iloc[0:0], "a title")
+    assert "no run logs a penalised share yet" in [t.get_text() for t in empty.axes[0].texts]
+    plt.close(empty)

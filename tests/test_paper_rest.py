@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 import test_analysis as TA
 from study_notebooks import run_for_summary
+from test_analysis import assert_no_overprinted_text
 from test_sweep import toml_dumps
 
 from paper_repro.notebooks import NOTEBOOKS, run_notebook
@@ -55,6 +57,7 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     }  # fmt: skip
     profile = tmp_path / "tiny-rest.toml"
     profile.write_text(toml_dumps(plan))
+    monkeypatch.setenv("PAPER_REPRO_LAYOUT_DIR", str(tmp_path / "layout"))
     figures = tmp_path / "figures"
 
     def run_paper_rest() -> dict:
@@ -90,6 +93,21 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert (claims.loc[claims["family"] == "S1", "n_target"] == 6).all()
     for ext in ("png", "pdf", "csv", "md"):
         assert (figures / f"paper_rest.{ext}").stat().st_size > 0
+    # The penalised share over training (descriptive): each task's CPPO cell over its complete
+    # seeds. Ant's six runs log 0.01-0.06 and Walker2d's 0.07-0.12 at every epoch.
+    share = pd.read_csv(figures / "paper_rest_penalised_share.csv")
+    assert set(share["algo"]) == {"cppo-code"} and (share["n"] == 6).all()
+    for env, (lo, mid, hi) in {
+        "Ant-v5": (0.01, 0.035, 0.06),
+        "Walker2d-v5": (0.07, 0.095, 0.12),
+    }.items():
+        cell = share[share["env_id"] == env]
+        assert len(cell) > 1 and np.allclose(cell[["lo", "median", "hi"]], [lo, mid, hi]), env
+    phases = pd.read_csv(figures / "paper_rest_penalised_by_phase.csv").set_index("env_id")
+    assert (phases["runs"] == 6).all()
+    assert np.allclose(phases.loc["Ant-v5", ["part 1/3", "part 2/3", "part 3/3"]], 0.035)
+    assert (figures / "paper_rest_penalised_share.png").stat().st_size > 0
+    assert_no_overprinted_text(tmp_path / "layout", ["paper_rest", "paper_rest_penalised_share"])
     # With the profile's every seed in (here: a profile of the six finished ones), the look is
     # the study's result: no interim mark, and the answer in words for the README.
     profile.write_text(toml_dumps({**plan, "seeds": list(range(6))}))
