@@ -190,13 +190,20 @@ def panel_figure(nrows: int, ncols: int, legend_entries: int = 0) -> tuple[plt.F
     return plt.subplots(nrows, ncols, figsize=(width, height), squeeze=False)
 
 
-def share_over_training_figure(curve: pd.DataFrame, title: str) -> plt.Figure:
-    """The penalised share over training, one panel per task: for each cell of
+def share_over_training_figure(
+    curve: pd.DataFrame, title: str, envs: Sequence[str] = ()
+) -> plt.Figure:
+    """The penalised share over training, one panel per task (in the order of ``envs``, then
+    any other task of ``curve``): for each cell of
     :func:`paper_repro.analysis.dose.dose_over_training`'s frame, its median run (share of an
     epoch's steps whose advantage the penalty lowered, 0-1, against environment steps) and a
-    band from its lowest to its highest run. The y axis is linear below 0.001 and logarithmic
-    above, since shares run from 0 to tens of percent. One legend under the panels."""
-    envs = list(dict.fromkeys(curve["env_id"]))
+    band from its lowest to its highest run. Every panel's y axis runs from 0 to 1, linear
+    below 0.001 and logarithmic above, since shares run from 0 to tens of percent and tasks
+    are compared by eye. One legend under the panels."""
+    present = set(curve["env_id"])
+    envs = [e for e in envs if e in present] + [
+        e for e in dict.fromkeys(curve["env_id"]) if e not in set(envs)
+    ]
     fig, axes = panel_figure(1, max(1, len(envs)), legend_entries=curve["algo"].nunique())
     if not envs:
         axes[0, 0].text(0.5, 0.5, "no run logs a penalised share yet", ha="center", va="center")
@@ -208,6 +215,7 @@ def share_over_training_figure(curve: pd.DataFrame, title: str) -> plt.Figure:
             ax.plot(c["total_steps"], c["median"], color=color, lw=1.5, label=algo_label(algo))
             ax.fill_between(c["total_steps"], c["lo"], c["hi"], color=color, alpha=0.15, lw=0)
         ax.set_yscale("symlog", linthresh=1e-3)
+        ax.set_ylim(0, 1)
         ax.set_title(env, fontsize=9)
         ax.set_xlabel("environment steps")
     axes[0, 0].set_ylabel("share of steps penalised")

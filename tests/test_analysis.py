@@ -1874,14 +1874,18 @@ def test_the_share_over_training_figure_draws_each_tasks_cells_and_says_when_the
             for t, m in zip(steps, [0.2, 0.01, 0.0005], strict=True)
         ]
     )  # fmt: skip
-    fig = share_over_training_figure(curve, "a title")
+    fig = share_over_training_figure(curve, "a title", envs=["Hopper-v5", "Ant-v5"])
     axes = [ax for ax in fig.axes if ax.get_title()]
-    assert [ax.get_title() for ax in axes] == ["Ant-v5", "Swimmer-v5"]
+    assert [ax.get_title() for ax in axes] == [
+        "Ant-v5",
+        "Swimmer-v5",
+    ]  # the order given, then the rest
     for ax, cells in zip(axes, [["cppo-code"], ["cppo-code", "cppo-code-gamma0.99"]], strict=True):
         assert [ln.get_label() for ln in ax.get_lines()] == [algo_label(c) for c in cells]
         assert [ln.get_color() for ln in ax.get_lines()] == [algo_color(c) for c in cells]
         assert list(ax.get_lines()[0].get_ydata()) == [0.2, 0.01, 0.0005]
         assert ax.get_yscale() == "symlog" and len(ax.collections) == len(cells)  # the bands
+        assert ax.get_ylim() == (0, 1)  # one scale on every task
     assert fig.legends and len(fig.legends[0].get_texts()) == 2  # each cell once, under the panels
     plt.close(fig)
     empty = share_over_training_figure(curve.iloc[0:0], "a title")
