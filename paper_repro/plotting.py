@@ -201,9 +201,7 @@ def share_over_training_figure(
     below 0.001 and logarithmic above, since shares run from 0 to tens of percent and tasks
     are compared by eye. One legend under the panels."""
     present = set(curve["env_id"])
-    envs = [e for e in envs if e in present] + [
-        e for e in dict.fromkeys(curve["env_id"]) if e not in set(envs)
-    ]
+    envs = [e for e in dict.fromkeys([*envs, *curve["env_id"]]) if e in present]
     fig, axes = panel_figure(1, max(1, len(envs)), legend_entries=curve["algo"].nunique())
     if not envs:
         axes[0, 0].text(0.5, 0.5, "no run logs a penalised share yet", ha="center", va="center")

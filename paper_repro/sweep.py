@@ -875,9 +875,11 @@ def sweep_plan(
         entry["on_disk"] = entry["state"]
         if j.reference:
             _check_reference(entry, j, run_dir, prof)
-        elif _check_own_config(entry, j, run_dir):
-            pass
-        elif recorded.get(j.key, {}).get("state") == "failed" and entry["state"] != "evaluated":
+        elif (
+            not _check_own_config(entry, j, run_dir)
+            and recorded.get(j.key, {}).get("state") == "failed"
+            and entry["state"] != "evaluated"
+        ):
             entry["state"], entry["error"] = "failed", recorded[j.key].get("error")
         plan.append(entry)
     return results, plan
