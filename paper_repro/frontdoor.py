@@ -970,7 +970,26 @@ def _study_families(summary: dict[str, Any]) -> list[str]:
                 f"{f['rows']}: " + "; ".join(equivalent) + "."
             )
         lines += [f"  - {r}." for r in summary.get("family_numbers", {}).get(f["family"], [])]
+        lines += [_within_tasks(w) for w in summary.get("within_tasks", [])
+                  if w["family"] == f["family"]]  # fmt: skip
     return lines
+
+
+def _within_tasks(w: dict[str, Any]) -> str:
+    """A pooled Spearman row read again within tasks, in words (exploratory)."""
+    from paper_repro.analysis.claims import correlation_label
+
+    label = correlation_label(w["cells"], w["x"], w["metric"])
+    if w["rho"] is None or not math.isfinite(w["rho"]):
+        numbers = f"too few runs ({w['n']})"
+    else:
+        numbers = (
+            f"rho = {w['rho']:+.2f} across {w['n']} runs of {w['tasks']} tasks, p = {w['p']:.2g}"
+        )
+    return (
+        f"  - *Exploratory, not in the plan:* {label} within tasks (each task's runs ranked on"
+        f" their own, so what a task sets in both measures counts for nothing): {numbers}."
+    )
 
 
 def _study_vs_lite(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> list[str]:

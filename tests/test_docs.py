@@ -366,6 +366,24 @@ def test_the_paper_budget_section_names_each_decided_row_and_each_lite_outcome(t
         "- S2 robustness: 0 of 12 rows decided after the correction (3 on their own p)."
     )
     assert lines[s2 + 1] == "  - a vs b, drop: IQM 1 against 2; undecided."  # its rows spelled out
+    # A pooled correlation read again within tasks sits under its family, marked exploratory.
+    summary["within_tasks"] = [
+        {"family": "S2 robustness", "cells": "c", "x": "dose", "metric": "norm_drop",
+         "rho": -0.25, "p": 0.31, "n": 30, "tasks": 3},
+        {"family": "S2 robustness", "cells": "c", "x": "dose", "metric": "drop",
+         "rho": None, "p": None, "n": 2, "tasks": 1},
+    ]  # fmt: skip
+    (tmp_path / STUDY_FIGURES / STUDY_SUMMARY).write_text(json.dumps(summary))
+    again = study_block(tmp_path).splitlines()
+    assert again[s2 + 2 : s2 + 4] == [
+        "  - *Exploratory, not in the plan:* c runs, dose against normalised drop within tasks"
+        " (each task's runs ranked on their own, so what a task sets in both measures counts"
+        " for nothing): rho = -0.25 across 30 runs of 3 tasks, p = 0.31.",
+        "  - *Exploratory, not in the plan:* c runs, dose against drop within tasks (each task's"
+        " runs ranked on their own, so what a task sets in both measures counts for nothing):"
+        " too few runs (2).",
+    ]
+    del summary["within_tasks"]
     assert not any("primary:" in line for line in lines)
     outcomes = lines[lines.index(next(x for x in lines if x.startswith("- Lite's"))) + 1 :]
     assert outcomes == [  # the decided changes first, one line per comparison

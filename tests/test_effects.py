@@ -375,3 +375,66 @@ def test_the_rows_of_a_study_of_several_tasks_are_named_with_their_task():
         "cppo-code vs the paper's cppo, final return: the paper's mean 20; too few runs for "
         "Welch's test; undecided"
     )
+
+
+def test_a_spearman_row_is_named_by_its_two_measures_not_by_an_empty_comparison():
+    # A dose row has no target or baseline; it reads as the two measures across the cell's runs.
+    def row(env, rho, p, verdict):
+        return {
+            "family": "S6", "kind": "spearman", "cells": "cppo-code", "x": "dose", "env": env,
+            "target": "", "baseline": "", "disturbance": "none", "metric": "norm_drop",
+            "n_target": 10 if env == "all" else 3, "rho": rho, "p_value": p,
+            "verdict_corrected": verdict, "iqm_target": math.nan, "iqm_baseline": math.nan,
+            "poi": math.nan, "effect": math.nan,
+        }  # fmt: skip
+
+    rows = pd.DataFrame(
+        [row("Ant-v5", -0.5, 0.67, "undecided"), row("all", 0.87, 0.002, "does not hold")]
+    )
+    assert C.decided_rows(rows)["S6"] == [
+        "cppo-code runs, dose against normalised drop over the tasks: does not hold"
+    ]
+    assert C.family_numbers(rows, "S6") == [
+        "cppo-code runs, dose against normalised drop on Ant: rho = -0.50 across 3 runs, "
+        "p = 0.67; undecided",
+        "cppo-code runs, dose against normalised drop over the tasks: rho = +0.87 across 10 "
+        "runs, p = 0.002; does not hold",
+    ]
+    assert not any(" vs ," in s for s in C.family_numbers(rows, "S6"))
+
+
+def test_within_task_spearman_ignores_what_the_task_sets_and_finds_what_varies_inside_it():
+    from scipy import stats as st
+
+    from paper_repro.analysis.stats import spearman_permutation_p, within_strata_spearman
+
+    rng = np.random.default_rng(5)
+    tasks = np.repeat([0, 1, 2], 6)
+    false_alarms, pooled_alarms = 0, 0
+    for _ in range(40):
+        # The task sets both measures (a higher dose and a larger drop); inside a task, none.
+        x = 3.0 * tasks + rng.normal(size=tasks.size)
+        y = 3.0 * tasks + rng.normal(size=tasks.size)
+        rho, p = within_strata_spearman(x, y, tasks, n_perm=2000, seed=1)
+        false_alarms += p < 0.05
+        pooled_alarms += spearman_permutation_p(x, y, n_perm=2000) < 0.05
+        # A constant added to a task's x and y changes nothing; so does the task's order.
+        shifted = within_strata_spearman(x + 7 * tasks, y - 5 * tasks, tasks, n_perm=2000, seed=1)
+        assert shifted == pytest.approx((rho, p))
+    assert pooled_alarms == 40  # the pooled test reads the tasks as a dose effect
+    assert false_alarms <= 8  # 5 % expected; 8 of 40 has probability < 0.01 under the null
+    # A real within-task relation (more x, less y) is found, with its sign.
+    x = rng.normal(size=tasks.size) + 3.0 * tasks
+    y = -x + 0.3 * rng.normal(size=tasks.size) + 6.0 * tasks
+    rho, p = within_strata_spearman(x, y, tasks, n_perm=2000)
+    assert rho < -0.8 and p < 0.01
+    # One stratum: Spearman's rho itself.
+    one = np.zeros(8)
+    a, b = rng.normal(size=8), rng.normal(size=8)
+    assert within_strata_spearman(a, b, one, n_perm=500)[0] == pytest.approx(
+        st.spearmanr(a, b).statistic
+    )
+    # Strata of one point add nothing; too few points left: NaN; mismatched lengths: an error.
+    assert math.isnan(within_strata_spearman([1, 2, 3], [3, 1, 2], [0, 1, 2])[0])
+    with pytest.raises(ValueError, match="differ in length"):
+        within_strata_spearman([1, 2, 3], [1, 2], [0, 0, 0])

@@ -2,6 +2,7 @@
 planned rows, the new profile keys (env_algos, job_order), and the planned rows computed on the
 shipped paper-hopper runs against its committed claims table, and a plan kept beside its profile."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -279,3 +280,37 @@ def test_the_dose_study_trains_the_pilots_picks_and_its_plan_orders_them_by_dose
     assert len(prof.jobs()) == 50 and prof.seeds == tuple(range(10))
     # Seed by seed: the five levels of seed k before any run of seed k + 1.
     assert [j.seed for j in prof.jobs()] == sorted(j.seed for j in prof.jobs())
+
+
+def test_a_pooled_spearman_row_is_read_again_within_tasks_where_the_task_sets_both_measures():
+    from paper_repro.analysis.planned import within_task_spearman
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for t, env in enumerate(("Ant-v5", "HalfCheetah-v5", "Walker2d-v5")):
+        for seed in range(6):
+            # The task sets dose and drop together; within a task, more dose, less drop.
+            dose = 0.05 * t + 0.01 * rng.normal()
+            rows.append(
+                {"algo": "cppo-code", "env_id": env, "seed": seed, "run_dir": f"{env}{seed}",
+                 "dose": dose, "norm_drop": 0.3 * t - 2.0 * (dose - 0.05 * t)}
+            )  # fmt: skip
+    rows.append({**rows[0], "algo": "ppo", "seed": 9, "run_dir": "ppo", "dose": 9.0})
+    frame = pd.DataFrame(rows)
+    pooled = PlannedRow(
+        "S6", "spearman", "", "", ("Ant-v5", "HalfCheetah-v5", "Walker2d-v5"), "none",
+        "norm_drop", False, ("cppo-code",), "dose",
+    )  # fmt: skip
+    per_task = dataclasses.replace(pooled, envs=("Ant-v5",))
+    frames = {"best": frame, "robust": frame.iloc[0:0], "norm_drop": frame, "dose": frame}
+    plan = Plan(0.1, (per_task, pooled))
+    claims = planned_claims(plan, frames)
+    assert claims.iloc[1]["rho"] > 0.6 and claims.iloc[1]["verdict"] == "does not hold"
+    (within,) = within_task_spearman(plan, frames)  # the pooled row only
+    assert within["rho"] == pytest.approx(-1.0) and within["p"] < 0.001
+    assert (within["n"], within["tasks"], within["x"], within["metric"]) == (
+        18,
+        3,
+        "dose",
+        "norm_drop",
+    )  # the ppo run is not one of the row's cells

@@ -955,11 +955,23 @@ def row_label(target: str, baseline: str, disturbance: str, metric: str, env: st
     return label + (" over the tasks" if env == "all" else f" on {env_family(env)}")
 
 
+def correlation_label(cells: str, x: str, metric: str, env: str = "") -> str:
+    """A Spearman row (no target or baseline: one measure against another across the runs of
+    ``cells``) in words: ``"cppo-code runs, dose against normalised drop, on Ant"``."""
+    label = f"{cells} runs, {METRIC_NAMES.get(x, x)} against {METRIC_NAMES.get(metric, metric)}"
+    if not env:
+        return label
+    return label + (" over the tasks" if env == "all" else f" on {env_family(env)}")
+
+
 def _labels(claims: pd.DataFrame) -> list[str]:
-    """:func:`row_label` of each row of ``claims``, naming the task where the rows have several."""
+    """:func:`row_label` of each row of ``claims`` (:func:`correlation_label` of a Spearman
+    row), naming the task where the rows have several."""
     tasks = "env" in claims and claims["env"].nunique() > 1
     return [
-        row_label(r.target, r.baseline, r.disturbance, r.metric, r.env if tasks else "")
+        correlation_label(r.cells, r.x, r.metric, r.env if tasks else "")
+        if getattr(r, "kind", "") == "spearman"
+        else row_label(r.target, r.baseline, r.disturbance, r.metric, r.env if tasks else "")
         for r in claims.itertuples()
     ]
 
@@ -1016,7 +1028,9 @@ def family_numbers(claims: pd.DataFrame, family: str) -> list[str]:
     labels = dict(zip(claims.index, _labels(claims), strict=True))  # the task named by all rows
     for r in claims[claims["family"] == family].itertuples():
         label = labels[r.Index]
-        if str(r.baseline).startswith("paper:") and not np.isfinite(r.p_value):
+        if getattr(r, "kind", "") == "spearman":
+            stats = f"rho = {r.rho:+.2f} across {r.n_target} runs, p = {r.p_value:.2g}"
+        elif str(r.baseline).startswith("paper:") and not np.isfinite(r.p_value):
             stats = f"the paper's mean {r.iqm_baseline:.0f}; too few runs for Welch's test"
         elif str(r.baseline).startswith("paper:"):
             stats = (
@@ -1272,6 +1286,8 @@ METRIC_NAMES = {
     "ret_undisturbed": "undisturbed return",
     "ret_disturbed": "disturbed return",
     "drop": "drop",
+    "norm_drop": "normalised drop",
+    "dose": "dose",
     "vfr_critic": "VFR (critic)",
     "vfr_mc": "VFR (Monte Carlo)",
 }

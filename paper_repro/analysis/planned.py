@@ -97,10 +97,11 @@ def _trend_stats(row: PlannedRow, df: pd.DataFrame, n_boot: int) -> dict[str, An
     return out
 
 
-def _spearman_stats(row: PlannedRow, frames: Mapping[str, pd.DataFrame]) -> dict[str, Any]:
-    from paper_repro.analysis.stats import spearman_permutation_p
-
-    env = row.envs[0] if len(row.envs) == 1 else None
+def _spearman_pairs(
+    row: PlannedRow, frames: Mapping[str, pd.DataFrame]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A Spearman row's points: ``x`` and the measure of each run of its cells on its tasks,
+    both finite, and each run's task."""
     x_df = measure_frame(frames, row.x, row.disturbance if row.x in ROBUSTNESS_MEASURES else "")
     y_df = measure_frame(frames, row.metric, row.disturbance)
     key = ["algo", "env_id", "seed"]
@@ -109,7 +110,47 @@ def _spearman_stats(row: PlannedRow, frames: Mapping[str, pd.DataFrame]) -> dict
     xs = pd.to_numeric(both.iloc[:, 3], errors="coerce").to_numpy(float)
     ys = pd.to_numeric(both.iloc[:, 4], errors="coerce").to_numpy(float)
     ok = np.isfinite(xs) & np.isfinite(ys)
-    xs, ys = xs[ok], ys[ok]
+    return xs[ok], ys[ok], both["env_id"].to_numpy()[ok]
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None  # None, not NaN: the summary is strict JSON
+
+
+def within_task_spearman(plan: Plan, frames: Mapping[str, pd.DataFrame]) -> list[dict[str, Any]]:
+    """For each pooled Spearman row of ``plan``, the same correlation within tasks
+    (:func:`paper_repro.analysis.stats.within_strata_spearman`): exploratory, not a planned row,
+    it reads the pooled row without what the task sets in both measures (a task whose dynamics
+    give a larger dose and a larger drop). One dict per row: ``family``, ``cells``, ``x``,
+    ``metric``, ``rho`` and ``p`` (None for too few runs), ``n`` (runs), ``tasks``."""
+    from paper_repro.analysis.stats import within_strata_spearman
+
+    out = []
+    for row in plan.rows:
+        if row.kind != "spearman" or len(row.envs) < 2:
+            continue
+        xs, ys, tasks = _spearman_pairs(row, frames)
+        rho, p = within_strata_spearman(xs, ys, tasks, n_perm=TREND_PERMUTATIONS)
+        out.append(
+            {
+                "family": row.family,
+                "cells": ", ".join(row.cells),
+                "x": row.x,
+                "metric": row.metric,
+                "rho": _finite(rho),
+                "p": _finite(p),
+                "n": int(xs.size),
+                "tasks": len(set(tasks.tolist())),
+            }
+        )
+    return out
+
+
+def _spearman_stats(row: PlannedRow, frames: Mapping[str, pd.DataFrame]) -> dict[str, Any]:
+    from paper_repro.analysis.stats import spearman_permutation_p
+
+    env = row.envs[0] if len(row.envs) == 1 else None
+    xs, ys, _ = _spearman_pairs(row, frames)
     from scipy import stats as st
 
     rho = float(st.spearmanr(xs, ys).statistic) if xs.size >= 3 else math.nan

@@ -599,6 +599,54 @@ def spearman_permutation_p(
     return float((1 + hits) / (1 + n_perm))
 
 
+def within_strata_spearman(
+    x: ArrayLike, y: ArrayLike, strata: ArrayLike, n_perm: int = 100_000, seed: int = 0
+) -> tuple[float, float]:
+    """Spearman's rho of ``x`` against ``y`` within strata, and its two-sided permutation p.
+
+    Each stratum's points are ranked on their own and the ranks centred on the stratum's mean,
+    so a stratum that is higher in both ``x`` and ``y`` (a task whose dynamics set both) adds
+    nothing; rho is the correlation of the pooled centred ranks. Under the null hypothesis ``y``
+    is exchangeable within each stratum: it is permuted there, ``n_perm`` times, and p = (1 +
+    #{|rho*| >= |rho|}) / (1 + n_perm). Strata of fewer than 2 points are dropped. Returns
+    (NaN, NaN) for fewer than 3 points left."""
+    from scipy import stats
+
+    x, y = np.asarray(x, float).reshape(-1), np.asarray(y, float).reshape(-1)
+    labels = np.asarray(strata).reshape(-1)
+    if not x.size == y.size == labels.size:
+        raise ValueError(f"x, y and strata differ in length: {x.size}, {y.size}, {labels.size}")
+    groups = [np.flatnonzero(labels == s) for s in dict.fromkeys(labels.tolist())]
+    groups = [g for g in groups if g.size >= 2]
+    if sum(g.size for g in groups) < 3:
+        return math.nan, math.nan
+
+    def centred(v: np.ndarray, g: np.ndarray) -> np.ndarray:
+        r = stats.rankdata(v[g])
+        return r - r.mean()
+
+    rx = np.concatenate([centred(x, g) for g in groups])
+    ry = np.concatenate([centred(y, g) for g in groups])
+    norm = math.sqrt((rx @ rx) * (ry @ ry))
+    if norm == 0:
+        return math.nan, 1.0  # constant within every stratum: no ordering to test
+    obs = float(rx @ ry) / norm
+    rng = np.random.default_rng(seed)
+    offsets = np.cumsum([0, *(g.size for g in groups)])
+    hits = 0
+    for start in range(0, n_perm, 10_000):  # in blocks, as spearman_permutation_p
+        k = min(10_000, n_perm - start)
+        perm = np.concatenate(
+            [
+                ry[a:b][np.argsort(rng.random((k, b - a)), axis=1)]
+                for a, b in zip(offsets[:-1], offsets[1:], strict=True)
+            ],
+            axis=1,
+        )
+        hits += int(np.sum(np.abs(perm @ rx) / norm >= abs(obs) - 1e-12))
+    return obs, float((1 + hits) / (1 + n_perm))
+
+
 # -- many questions at once -------------------------------------------------------------------
 # A family is a set of verdict rows that answer one question together (for the claims: one
 # claim x one comparison, over tasks, metrics and disturbances, with its pooled row; see
