@@ -1479,6 +1479,9 @@ def test_exact_spearman_p_by_hand_and_over_algorithms():
     # |rho| = 1: p = 2/6. With 4 points, 2/24.
     assert T.exact_spearman_p(np.array([1, 2, 3]), np.array([10, 20, 30])) == pytest.approx(1 / 3)
     assert T.exact_spearman_p(np.arange(4.0), np.arange(4.0) ** 2) == pytest.approx(1 / 12)
+    # A constant has no order to test: p = 1, not the 0 that 0/0 compared as "nothing at least
+    # as strong" once gave.
+    assert T.exact_spearman_p(np.arange(4.0), np.ones(4)) == 1.0
     # Over algorithms: 3 algorithms x 4 runs each; the runs of an algorithm share its level, so
     # 12 runs look like strong evidence (scipy over runs: p < 0.001), 3 algorithms cannot be
     # (p = 1/3 at best).

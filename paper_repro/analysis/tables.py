@@ -386,22 +386,16 @@ def vfr_vs_drop(
 
 def exact_spearman_p(x: np.ndarray, y: np.ndarray) -> float:
     """Two-sided p-value of Spearman's rho by enumerating every permutation of ``y`` against
-    ``x`` (up to 9 points), else scipy's t approximation. Ties get average ranks."""
-    from itertools import permutations
-
+    ``x`` (up to 9 points: :func:`paper_repro.analysis.stats.spearman_permutation_p`), else
+    scipy's t approximation. Ties get average ranks."""
     from scipy import stats
 
+    from paper_repro.analysis.stats import spearman_permutation_p
+
     x, y = np.asarray(x, float), np.asarray(y, float)
-    n = x.size
-    if n > 9:
+    if x.size > 9:
         return float(stats.spearmanr(x, y).pvalue)
-    rx, ry = stats.rankdata(x), stats.rankdata(y)
-    rx, ry = rx - rx.mean(), ry - ry.mean()
-    norm = math.sqrt((rx @ rx) * (ry @ ry))
-    obs = abs(rx @ ry) / norm
-    perms = ry[np.array(list(permutations(range(n))))]
-    rhos = np.abs(perms @ rx) / norm
-    return float(np.mean(rhos >= obs - 1e-12))
+    return spearman_permutation_p(x, y, exact_up_to=9)
 
 
 CLUSTER_SPEARMAN_COLUMNS = ["env_id", "disturbance", "x", "rho", "p", "n", "n_runs"]
