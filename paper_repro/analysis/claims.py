@@ -957,7 +957,7 @@ def row_label(target: str, baseline: str, disturbance: str, metric: str, env: st
 
 def correlation_label(cells: str, x: str, metric: str, env: str = "") -> str:
     """A Spearman row (no target or baseline: one measure against another across the runs of
-    ``cells``) in words: ``"cppo-code runs, dose against normalised drop, on Ant"``."""
+    ``cells``) in words: ``"cppo-code runs, dose against normalised drop on Ant"``."""
     label = f"{cells} runs, {METRIC_NAMES.get(x, x)} against {METRIC_NAMES.get(metric, metric)}"
     if not env:
         return label
