@@ -42,6 +42,7 @@ from paper_repro.analysis.claims import (
     TERM_TARGET,
     cell_discounts,
     comparison_in_words,
+    correlation_label,
     cvar_term_rows,
 )
 from paper_repro.io import read_table, write_text_atomic
@@ -977,8 +978,6 @@ def _study_families(summary: dict[str, Any]) -> list[str]:
 
 def _within_tasks(w: dict[str, Any]) -> str:
     """A pooled Spearman row read again within tasks, in words (exploratory)."""
-    from paper_repro.analysis.claims import correlation_label
-
     label = correlation_label(w["cells"], w["x"], w["metric"])
     if w["rho"] is None or not math.isfinite(w["rho"]):
         numbers = f"too few runs ({w['n']})"
