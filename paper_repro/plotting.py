@@ -222,6 +222,47 @@ def share_over_training_figure(
     return fig
 
 
+# Tasks in one panel by colour and marker (colour-blind safe; the marker tells them apart in print).
+_TASK_STYLES = (("#0072b2", "o"), ("#e69f00", "s"), ("#009e73", "^"), ("#cc79a7", "D"))
+
+
+def spearman_scatter_figure(
+    points: pd.DataFrame,
+    rho_by_task: Mapping[str, tuple[float, int]],
+    title: str,
+    x_label: str,
+    y_label: str,
+    note: str = "",
+) -> plt.Figure:
+    """The runs behind a Spearman row pooled over tasks, one point per run
+    (:func:`paper_repro.analysis.planned.spearman_points`: columns ``env_id``, ``x``, ``y``),
+    each task in its own colour and marker, its legend entry giving that task's rho and number
+    of runs (``rho_by_task``: task -> (rho, n); NaN rho for too few runs). Whether the pooled
+    relation is one inside each task or only between the tasks is then read at a glance;
+    ``note`` (the pooled and within-task numbers) goes under the panel."""
+    fig, ax = plt.subplots(figsize=(5.8, 4.8))
+    envs = list(dict.fromkeys(points["env_id"]))
+    if not envs:
+        ax.text(0.5, 0.5, "no run has both measures yet", ha="center", va="center")
+        ax.set_axis_off()
+    for k, env in enumerate(envs):
+        color, marker = _TASK_STYLES[k % len(_TASK_STYLES)]
+        sub = points[points["env_id"] == env]
+        rho, n = rho_by_task.get(env, (math.nan, len(sub)))
+        reading = f"ρ = {rho:+.2f}, {n} runs" if math.isfinite(rho) else f"{n} runs"
+        ax.scatter(sub["x"], sub["y"], color=color, marker=marker, s=28, alpha=0.85,
+                   label=f"{env.replace('-v5', '')} ({reading})")  # fmt: skip
+    if envs:
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.legend(fontsize=8, frameon=False, title="task (within-task Spearman)", title_fontsize=8)
+    ax.set_title(title, fontsize=9)
+    if note:  # in a band of its own under the axes, clear of both axis labels
+        fig.text(0.5, 0.015, note, ha="center", va="bottom", fontsize=8, wrap=True)
+    fig.tight_layout(rect=(0, 0.11 if note else 0, 1, 1))
+    return fig
+
+
 def plot_band(
     ax: Any,
     curves: pd.DataFrame,

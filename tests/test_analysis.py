@@ -1894,3 +1894,31 @@ def test_the_share_over_training_figure_draws_each_tasks_cells_and_says_when_the
     empty = share_over_training_figure(curve.iloc[0:0], "a title")
     assert "no run logs a penalised share yet" in [t.get_text() for t in empty.axes[0].texts]
     plt.close(empty)
+
+
+def test_the_spearman_scatter_draws_each_task_apart_with_its_own_rho_and_the_note_under_it():
+    import matplotlib.pyplot as plt
+
+    from paper_repro.plotting import spearman_scatter_figure
+
+    points = pd.DataFrame(
+        [{"algo": "cppo-code", "env_id": e, "seed": s, "x": 0.1 * t + 0.01 * s, "y": 0.2 * t}
+         for t, (e, n) in enumerate((("Ant-v5", 3), ("Walker2d-v5", 2))) for s in range(n)]
+    )  # fmt: skip
+    fig = spearman_scatter_figure(
+        points, {"Ant-v5": (0.5, 3)}, "a title", "dose", "drop", "pooled and within"
+    )
+    (ax,) = fig.axes
+    offsets = [c.get_offsets() for c in ax.collections]
+    assert [len(o) for o in offsets] == [3, 2]  # one scatter per task, each of its runs
+    assert list(offsets[1][:, 1]) == [0.2, 0.2] and list(offsets[0][:, 0]) == [0.0, 0.01, 0.02]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["Ant (ρ = +0.50, 3 runs)", "Walker2d (2 runs)"]  # no row: no rho
+    colors = {tuple(c.get_facecolor()[0]) for c in ax.collections}
+    assert len(colors) == 2  # the tasks are told apart
+    assert "pooled and within" in [t.get_text() for t in fig.texts]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("dose", "drop")
+    plt.close(fig)
+    empty = spearman_scatter_figure(points.iloc[0:0], {}, "a title", "dose", "drop")
+    assert "no run has both measures yet" in [t.get_text() for t in empty.axes[0].texts]
+    plt.close(empty)

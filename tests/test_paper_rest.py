@@ -107,7 +107,13 @@ def test_the_paper_rest_notebook_pools_the_primary_and_waits_for_complete_seeds(
     assert (phases["runs"] == 6).all()
     assert np.allclose(phases.loc["Ant-v5", ["part 1/3", "part 2/3", "part 3/3"]], 0.035)
     assert (figures / "paper_rest_penalised_share.png").stat().st_size > 0
-    assert_no_overprinted_text(tmp_path / "layout", ["paper_rest", "paper_rest_penalised_share"])
+    # S6's pooled row drawn run by run: the 12 cppo-code runs of the dose table, by task.
+    scatter = pd.read_csv(figures / "paper_rest_dose_scatter.csv")
+    assert len(scatter) == dose["n_target"] and set(scatter["algo"]) == {"cppo-code"}
+    assert (figures / "paper_rest_dose_scatter.png").stat().st_size > 0
+    assert_no_overprinted_text(
+        tmp_path / "layout", ["paper_rest", "paper_rest_penalised_share", "paper_rest_dose_scatter"]
+    )
     # With the profile's every seed in (here: a profile of the six finished ones), the look is
     # the study's result: no interim mark, and the answer in words for the README.
     profile.write_text(toml_dumps({**plan, "seeds": list(range(6))}))

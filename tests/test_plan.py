@@ -283,7 +283,7 @@ def test_the_dose_study_trains_the_pilots_picks_and_its_plan_orders_them_by_dose
 
 
 def test_a_pooled_spearman_row_is_read_again_within_tasks_where_the_task_sets_both_measures():
-    from paper_repro.analysis.planned import within_task_spearman
+    from paper_repro.analysis.planned import spearman_scatter_data, within_task_spearman
 
     rng = np.random.default_rng(3)
     rows = []
@@ -314,3 +314,16 @@ def test_a_pooled_spearman_row_is_read_again_within_tasks_where_the_task_sets_bo
         "dose",
         "norm_drop",
     )  # the ppo run is not one of the row's cells
+    points, by_task, note = spearman_scatter_data(pooled, frames, claims, [within])
+    assert len(points) == 18 and set(points["algo"]) == {"cppo-code"}  # one point per cppo run
+    assert points.groupby("env_id").size().to_dict() == dict.fromkeys(
+        ("Ant-v5", "HalfCheetah-v5", "Walker2d-v5"), 6
+    )
+    ant = frame[(frame["env_id"] == "Ant-v5") & (frame["algo"] == "cppo-code")]
+    assert sorted(points.loc[points["env_id"] == "Ant-v5", "x"]) == sorted(ant["dose"])
+    # Only Ant has a per-task row in this plan; its rho is the planned row's.
+    assert by_task == {"Ant-v5": (pytest.approx(claims.iloc[0]["rho"]), 6)}
+    assert f"ρ = {claims.iloc[1]['rho']:+.2f}" in note and "Within tasks" in note
+    assert "ρ = -1.00" in note  # the within-task reading, opposite in sign to the pooled one
+    _, _, bare = spearman_scatter_data(pooled, frames, claims)
+    assert "Pooled" in bare and "Within" not in bare

@@ -22,7 +22,7 @@ Verdicts, by kind:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -97,20 +97,31 @@ def _trend_stats(row: PlannedRow, df: pd.DataFrame, n_boot: int) -> dict[str, An
     return out
 
 
-def _spearman_pairs(
-    row: PlannedRow, frames: Mapping[str, pd.DataFrame]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A Spearman row's points: ``x`` and the measure of each run of its cells on its tasks,
-    both finite, and each run's task."""
+def spearman_points(row: PlannedRow, frames: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
+    """A Spearman row's points, one per run of its cells on its tasks with both values finite:
+    columns ``algo, env_id, seed`` and ``x`` (the row's ``x`` measure) and ``y`` (its metric),
+    in the units of those measures."""
     x_df = measure_frame(frames, row.x, row.disturbance if row.x in ROBUSTNESS_MEASURES else "")
     y_df = measure_frame(frames, row.metric, row.disturbance)
     key = ["algo", "env_id", "seed"]
     both = x_df[[*key, row.x]].merge(y_df[[*key, row.metric]], on=key, suffixes=("_x", "_y"))
     both = both[both["algo"].isin(row.cells) & both["env_id"].isin(row.envs)]
-    xs = pd.to_numeric(both.iloc[:, 3], errors="coerce").to_numpy(float)
-    ys = pd.to_numeric(both.iloc[:, 4], errors="coerce").to_numpy(float)
-    ok = np.isfinite(xs) & np.isfinite(ys)
-    return xs[ok], ys[ok], both["env_id"].to_numpy()[ok]
+    points = both[key].copy()
+    points["x"] = pd.to_numeric(both.iloc[:, 3], errors="coerce").to_numpy(float)
+    points["y"] = pd.to_numeric(both.iloc[:, 4], errors="coerce").to_numpy(float)
+    ok = np.isfinite(points["x"]) & np.isfinite(points["y"])
+    return points[ok].reset_index(drop=True)
+
+
+def _spearman_pairs(
+    row: PlannedRow, frames: Mapping[str, pd.DataFrame]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    points = spearman_points(row, frames)
+    return (
+        points["x"].to_numpy(float),
+        points["y"].to_numpy(float),
+        points["env_id"].to_numpy(),
+    )
 
 
 def _finite(v: float) -> float | None:
@@ -144,6 +155,41 @@ def within_task_spearman(plan: Plan, frames: Mapping[str, pd.DataFrame]) -> list
             }
         )
     return out
+
+
+def spearman_scatter_data(
+    row: PlannedRow,
+    frames: Mapping[str, pd.DataFrame],
+    claims: pd.DataFrame,
+    within: Sequence[Mapping[str, Any]] = (),
+) -> tuple[pd.DataFrame, dict[str, tuple[float, int]], str]:
+    """What :func:`paper_repro.plotting.spearman_scatter_figure` draws for a pooled Spearman
+    ``row`` of a plan: its points (:func:`spearman_points`); each task's rho and number of
+    runs, from the plan's per-task rows of the same family and measures in ``claims``
+    (:func:`planned_claims`; a task without such a row is left out); and a note with the pooled
+    row's rho and p, and the row's exploratory within-task reading from ``within``
+    (:func:`within_task_spearman`) when it has one."""
+    same = claims.iloc[0:0] if claims.empty else claims[
+        (claims["family"] == row.family) & (claims["metric"] == row.metric)
+        & (claims["better"] == row.x)
+    ]  # fmt: skip
+    by_task = {r.env: (float(r.rho), int(r.n_target)) for r in same.itertuples() if r.env != "all"}
+    parts = []
+    pooled = same[same["env"] == "all"]
+    if not pooled.empty and math.isfinite(float(pooled["rho"].iloc[0])):
+        r0 = pooled.iloc[0]
+        parts.append(
+            f"Pooled over the tasks (pre-registered): ρ = {r0['rho']:+.2f}, "
+            f"p = {r0['p_value']:.2g}, {int(r0['n_target'])} runs."
+        )
+    for w in within:
+        if (w["family"], w["x"], w["metric"]) == (row.family, row.x, row.metric) and w[
+            "rho"
+        ] is not None:
+            parts.append(
+                f"Within tasks (exploratory, not in the plan): ρ = {w['rho']:+.2f}, p = {w['p']:.2g}."
+            )
+    return spearman_points(row, frames), by_task, " ".join(parts)
 
 
 def _spearman_stats(row: PlannedRow, frames: Mapping[str, pd.DataFrame]) -> dict[str, Any]:
