@@ -182,10 +182,9 @@ def spearman_scatter_data(
             f"Pooled over the tasks (pre-registered): ρ = {r0['rho']:+.2f}, "
             f"p = {r0['p_value']:.2g}, {int(r0['n_target'])} runs."
         )
+    mine = (row.family, row.x, row.metric)
     for w in within:
-        if (w["family"], w["x"], w["metric"]) == (row.family, row.x, row.metric) and w[
-            "rho"
-        ] is not None:
+        if (w["family"], w["x"], w["metric"]) == mine and w["rho"] is not None:
             parts.append(
                 f"Within tasks (exploratory, not in the plan): ρ = {w['rho']:+.2f}, p = {w['p']:.2g}."
             )
