@@ -128,6 +128,11 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None  # None, not NaN: the summary is strict JSON
 
 
+def pooled_spearman_rows(plan: Plan) -> list[PlannedRow]:
+    """The Spearman rows of ``plan`` pooled over several tasks (a per-task row has one)."""
+    return [row for row in plan.rows if row.kind == "spearman" and len(row.envs) > 1]
+
+
 def within_task_spearman(plan: Plan, frames: Mapping[str, pd.DataFrame]) -> list[dict[str, Any]]:
     """For each pooled Spearman row of ``plan``, the same correlation within tasks
     (:func:`paper_repro.analysis.stats.within_strata_spearman`): exploratory, not a planned row,
@@ -137,9 +142,7 @@ def within_task_spearman(plan: Plan, frames: Mapping[str, pd.DataFrame]) -> list
     from paper_repro.analysis.stats import within_strata_spearman
 
     out = []
-    for row in plan.rows:
-        if row.kind != "spearman" or len(row.envs) < 2:
-            continue
+    for row in pooled_spearman_rows(plan):
         xs, ys, tasks = _spearman_pairs(row, frames)
         rho, p = within_strata_spearman(xs, ys, tasks, n_perm=TREND_PERMUTATIONS)
         out.append(
