@@ -438,3 +438,13 @@ def test_within_task_spearman_ignores_what_the_task_sets_and_finds_what_varies_i
     assert math.isnan(within_strata_spearman([1, 2, 3], [3, 1, 2], [0, 1, 2])[0])
     with pytest.raises(ValueError, match="differ in length"):
         within_strata_spearman([1, 2, 3], [1, 2], [0, 0, 0])
+
+
+def test_a_pooled_row_names_each_tasks_runs_when_a_partial_grid_has_unequal_tasks():
+    # A pooled row's n_target is the smallest task's count; the label must not pass it off as
+    # every task's (Ant 7 seeds against 6 elsewhere in an interim look).
+    assert C.pooled_runs_label({"Ant-v5": 6, "Walker2d-v5": 6}) == "6 runs against 6 per task"
+    unequal = C.pooled_runs_label({"Ant-v5": 7, "HalfCheetah-v5": 6, "Walker2d-v5": 6})
+    assert unequal == "runs per cell: Ant 7, HalfCheetah 6, Walker2d 6"
+    with pytest.raises(ValueError, match="at least one task"):
+        C.pooled_runs_label({})

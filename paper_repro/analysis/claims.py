@@ -964,6 +964,21 @@ def correlation_label(cells: str, x: str, metric: str, env: str = "") -> str:
     return label + (" over the tasks" if env == "all" else f" on {env_family(env)}")
 
 
+def pooled_runs_label(runs_per_task: Mapping[str, int]) -> str:
+    """How many runs per cell a pooled comparison reads on each task (env id -> count), in
+    words: ``"6 runs against 6 per task"``, or each task's count when they differ (a partial
+    grid), since a pooled row's ``n_target`` is only the smallest task's."""
+    if not runs_per_task:
+        raise ValueError("pooled_runs_label needs at least one task's count of runs")
+    counts = set(runs_per_task.values())
+    if len(counts) == 1:
+        (n,) = counts
+        return f"{n} runs against {n} per task"
+    return "runs per cell: " + ", ".join(
+        f"{env_family(env)} {n}" for env, n in runs_per_task.items()
+    )
+
+
 def _labels(claims: pd.DataFrame) -> list[str]:
     """:func:`row_label` of each row of ``claims`` (:func:`correlation_label` of a Spearman
     row), naming the task where the rows have several."""
