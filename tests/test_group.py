@@ -268,8 +268,9 @@ def test_cpu_kinds_shown_to_give_the_same_numbers_count_as_one_on_their_tasks_on
     xeon = "Intel Xeon (avx2 avx512f fma)"
     for entry in SAME_NUMBERS:
         a, b = entry["kinds"][:2]
+        for env in entry["envs"]:
+            assert numeric_kind(a, env) == numeric_kind(b, env)
         env = entry["envs"][0]
-        assert numeric_kind(a, env) == numeric_kind(b, env)
         assert numeric_kind(b, "NoSuchTask-v0") == b  # shown on its tasks, not on others
         runs = pd.DataFrame(
             {"algo": ["ppo", "ppo"], "trainer": ["reference"] * 2, "cpu": [a, b], "env_id": env}

@@ -223,6 +223,17 @@ SAME_NUMBERS: tuple[dict[str, Any], ...] = (
         "benchmarks/same_evaluator.py identical rows for 2 levels of each of their 7 "
         "disturbance tables (28 tables)",
     },
+    {
+        "kinds": ("AMD EPYC (avx2 fma)", "AMD EPYC (avx2 avx512f fma)"),
+        "envs": ("Walker2d-v5", "Swimmer-v5"),
+        "shown": "2026-12-25 on the AVX-512 kind, with the code of ac2a647 (the paper-rest "
+        "study's), against paper-rest runs trained on the kind without AVX-512: "
+        "benchmarks/same_trainer.py gives identical progress.csv rows (22 columns) for the "
+        "first 3 epochs of seed 0 of all six cells (ppo and cppo-code on Walker2d-v5; ppo, "
+        "ppo-gamma0.999, cppo-code and cppo-code-gamma0.99 on Swimmer-v5), and "
+        "benchmarks/same_evaluator.py identical rows for 2 levels of each of the 7 disturbance "
+        "tables of ppo and cppo-code seed 0 on both tasks (28 tables)",
+    },
 )
 
 
