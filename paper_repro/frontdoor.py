@@ -906,7 +906,11 @@ def study_block(figures_dir: str | os.PathLike, profile: str = STUDY_FIGURES) ->
             *["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in activity],
             "",
         ]
-    return "\n".join(lines + _study_families(summary) + _study_vs_lite(summary, profile))
+    plan = _profile(profile).plan
+    margin_after = bool(plan is None or plan.margin_set_after)
+    return "\n".join(
+        lines + _study_families(summary, margin_after) + _study_vs_lite(summary, profile)
+    )
 
 
 def _study_status(summary: dict[str, Any], profile: str = STUDY_FIGURES) -> str:
@@ -951,8 +955,9 @@ def _cells_of(profile: str) -> list[str]:
     return list(_profile(profile).algos)
 
 
-def _study_families(summary: dict[str, Any]) -> list[str]:
-    """One line per secondary family: its decided rows, its equivalent ones, its numbers."""
+def _study_families(summary: dict[str, Any], margin_after: bool = True) -> list[str]:
+    """One line per secondary family: its decided rows, its equivalent ones (exploratory when
+    ``margin_after``: the margin came after the runs), its numbers."""
     lines = []
     named = summary.get("decided_rows", {})
     for f in summary.get("families", []):
@@ -965,9 +970,10 @@ def _study_families(summary: dict[str, Any]) -> list[str]:
         rows = named.get(f["family"], [])
         lines.append(line + (": " + "; ".join(rows) + "." if rows else "."))
         equivalent = summary.get("equivalent_rows", {}).get(f["family"], [])
+        margin = "margin (exploratory)" if margin_after else "pre-registered margin"
         if equivalent:
             lines.append(
-                f"  - equivalent within the margin (exploratory), {len(equivalent)} of "
+                f"  - equivalent within the {margin}, {len(equivalent)} of "
                 f"{f['rows']}: " + "; ".join(equivalent) + "."
             )
         lines += [f"  - {r}." for r in summary.get("family_numbers", {}).get(f["family"], [])]

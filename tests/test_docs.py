@@ -528,3 +528,28 @@ def test_the_readmes_headline_figures_are_lites_until_the_paper_budget_studies_a
     (figures / "paper-budget" / "fig2_mass.png").unlink()
     with pytest.raises(FileNotFoundError, match="fig2_mass.png"):
         headline_block(figures)
+
+
+def test_a_study_block_marks_equivalent_rows_exploratory_only_when_the_margin_came_after(
+    tmp_path,
+):
+    from paper_repro.frontdoor import study_block
+
+    summary = {
+        "finished_runs": {"ppo": 10},
+        "families": [{"family": "S2 robustness", "rows": 4, "decided": 0, "decided_raw": 0}],
+        "equivalent_rows": {"S2 robustness": ["a vs b, drop: +1% (90 % [-2%, +4%]) in ±10%"]},
+    }
+    lines = {}
+    # paper-hopper's margin was set after its runs; paper-rest registered its margin.
+    for profile in ("paper-hopper", "paper-rest"):
+        (tmp_path / profile).mkdir()
+        name = (
+            "paper_hopper_summary.json" if profile == "paper-hopper" else "paper_rest_summary.json"
+        )
+        (tmp_path / profile / name).write_text(json.dumps(summary))
+        block = study_block(tmp_path, profile).splitlines()
+        lines[profile] = [x for x in block if x.startswith("  - equivalent within")]
+    tail = ", 1 of 4: a vs b, drop: +1% (90 % [-2%, +4%]) in ±10%."
+    assert lines["paper-hopper"] == ["  - equivalent within the margin (exploratory)" + tail]
+    assert lines["paper-rest"] == ["  - equivalent within the pre-registered margin" + tail]
